@@ -1,0 +1,66 @@
+"""The radiometry of DESIGN.md §1 as pure, broadcasting JAX functions.
+
+Every renderer (exact sum, cut estimates, differentiable shading) calls `contribution`, so images,
+statistics and gradients agree by construction. Visibility is an input, never computed here.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ._lights import DIRECTIONAL, ORIENTED
+
+LUMA = (0.2126, 0.7152, 0.0722)
+
+
+def luminance(rgb):
+    """``Y = 0.2126 R + 0.7152 G + 0.0722 B`` over the last axis."""
+    return rgb[..., 0] * LUMA[0] + rgb[..., 1] * LUMA[1] + rgb[..., 2] * LUMA[2]
+
+
+def _dot(a, b):
+    return jnp.sum(a * b, axis=-1)
+
+
+def brdf(n, wi, wo, albedo, specular, exponent):
+    """``f(wi, wo)``: diffuse plus normalised Blinn-Phong (zero `specular` gives Lambert).
+
+    Shapes broadcast; vectors on the last axis; returns RGB.
+    """
+    diffuse = albedo / jnp.pi
+    h = wi + wo
+    h = h / jnp.maximum(jnp.linalg.norm(h, axis=-1, keepdims=True), 1e-20)
+    cos_h = jnp.maximum(_dot(n, h), 0.0)
+    # pow(0, 0) = 1 is what the formula means for exponent 0; guard log(0) for the gradient.
+    lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(jnp.maximum(cos_h, 1e-30))),
+                     jnp.where(exponent == 0, 1.0, 0.0))
+    spec = specular * ((exponent + 8.0) / (8.0 * jnp.pi) * lobe)[..., None]
+    return diffuse + spec
+
+
+def light_geometry(x, kind, lpos, lnormal):
+    """Incident direction `wi` (unit, towards the light) and the geometric factor `G`.
+
+    omni: ``1/d^2``; oriented: ``max(0, -m.wi)/d^2``; directional: ``1`` with ``wi = w``.
+    """
+    to = lpos - x
+    d2 = _dot(to, to)
+    inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(jnp.maximum(d2, 1e-30)), 0.0)
+    wi_point = to * inv_d[..., None]
+    directional = kind == DIRECTIONAL
+    wi = jnp.where(directional[..., None], lnormal, wi_point)
+    inv_d2 = jnp.where(d2 > 0, 1.0 / jnp.maximum(d2, 1e-30), 0.0)
+    emit = jnp.where(kind == ORIENTED, jnp.maximum(-_dot(lnormal, wi), 0.0), 1.0)
+    g = jnp.where(directional, 1.0, emit * inv_d2)
+    return wi, g
+
+
+def contribution(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lintensity, visible=1.0):
+    """Radiance towards `wo` from one point light at shading point `x` (DESIGN.md §1 table).
+
+    ``f(wi, wo) * max(0, n.wi) * G * I * V``; all arguments broadcast against each other.
+    """
+    wi, g = light_geometry(x, kind, lpos, lnormal)
+    cos = jnp.maximum(_dot(n, wi), 0.0)
+    f = brdf(n, wi, wo, albedo, specular, exponent)
+    return f * (cos * g * visible)[..., None] * lintensity

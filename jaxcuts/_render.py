@@ -1,0 +1,284 @@
+"""`render()`: camera rays -> G-buffer -> a method -> image and statistics.
+
+A *method* is a function ``method(ctx: RenderContext) -> MethodOutput`` that shades the hit
+shading points of `ctx.points`; methods are registered by name in `METHODS` (lazily imported so
+that `exact` needs nothing else). Everything per point is flat: ``P = pixels * spp`` points, of
+which the hit ones are passed to the method in scan order (pixel-major, then sample).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ._embree import tracer_for
+from ._scene import Scene, SceneError
+
+
+@dataclasses.dataclass
+class GBuffer:
+    """Per-pixel surface attributes of the first camera sample (DESIGN.md §7)."""
+
+    position: np.ndarray  # (H, W, 3) float32
+    normal: np.ndarray  # (H, W, 3) shading normal facing the camera
+    albedo: np.ndarray  # (H, W, 3) diffuse albedo
+    material: np.ndarray  # (H, W) int32, -1 where nothing was hit
+    hit: np.ndarray  # (H, W) bool
+    wo: np.ndarray  # (H, W, 3) unit direction towards the camera
+
+
+@dataclasses.dataclass
+class ShadingPoints:
+    """Flat shading points handed to a method (all hit)."""
+
+    position: np.ndarray  # (n, 3) float32
+    normal: np.ndarray  # (n, 3) float32, facing the camera
+    wo: np.ndarray  # (n, 3) float32, towards the camera
+    material: np.ndarray  # (n,) int32
+    pixel: np.ndarray  # (n,) int64 flat pixel index (row * W + col)
+    sample: np.ndarray  # (n,) int32 camera sample index within the pixel
+
+    def __len__(self):
+        return int(self.position.shape[0])
+
+    def subset(self, index) -> "ShadingPoints":
+        return ShadingPoints(*(getattr(self, f.name)[index] for f in dataclasses.fields(self)))
+
+
+@dataclasses.dataclass
+class RenderContext:
+    """What a method gets: the scene, its Embree tracer, the points and the options."""
+
+    scene: Scene
+    tracer: Any  # jaxcuts._embree.Tracer
+    points: ShadingPoints
+    options: dict
+    progress: bool = True
+
+
+@dataclasses.dataclass
+class MethodOutput:
+    """What a method returns.
+
+    - `radiance`: `(n, 3)` float32 per shading point.
+    - `per_point`: maps such as ``cut_size``, ``search_steps``, ``shadow_rays``, ``error_bound``
+      (RGB or luminance), ``over_split``, each `(n,)` or `(n, 3)`; averaged into the stats and
+      turned into per-pixel images.
+    - `stats`: scalars (times in seconds as ``time_<stage>_s``, counts).
+    """
+
+    radiance: np.ndarray
+    per_point: dict = dataclasses.field(default_factory=dict)
+    stats: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
+class RenderResult:
+    """A rendered image with its G-buffer, statistics and per-pixel maps.
+
+    `maps` holds per-pixel images of the method's per-point outputs (e.g. ``cut_size``,
+    ``error_bound``), averaged over the samples of each pixel. When only a subset of pixels was
+    rendered, `pixels` lists their flat indices and the image is zero elsewhere.
+    """
+
+    image: np.ndarray
+    gbuffer: GBuffer
+    stats: dict
+    maps: dict
+    method: str
+    options: dict
+    pixels: np.ndarray | None = None
+
+    @property
+    def pixel_values(self) -> np.ndarray:
+        """`(k, 3)` radiance of the rendered pixels (all pixels when no subset was asked)."""
+        flat = self.image.reshape(-1, 3)
+        return flat if self.pixels is None else flat[self.pixels]
+
+
+# name -> "module:function" (imported on first use)
+METHODS: dict[str, str] = {
+    "exact": "jaxcuts._exact:render_exact",
+    "lightcuts": "jaxcuts._cuts:render_lightcuts",
+    "spatial": "jaxcuts._spatial:render_spatial",
+    "reconstruction": "jaxcuts._coherence:render_reconstruction",
+    "coherent": "jaxcuts._coherence:render_coherent",
+}
+
+DEFAULTS = dict(error_ratio=0.02, max_cut=1000, grid_res=40, angle_deg=10.0, seed=0)
+
+
+def _method(name: str) -> Callable[[RenderContext], MethodOutput]:
+    if name not in METHODS:
+        raise SceneError(f"method: unknown method {name!r} (choose from {', '.join(METHODS)})")
+    mod, fn = METHODS[name].split(":")
+    try:
+        module = importlib.import_module(mod)
+    except ModuleNotFoundError as e:
+        if e.name == mod:
+            raise SceneError(f"method: {name!r} is not available in this build") from None
+        raise
+    return getattr(module, fn)
+
+
+def _check_options(opts: dict) -> dict:
+    er = opts["error_ratio"]
+    if not (isinstance(er, (int, float)) and math.isfinite(er) and 0 < er < 1):
+        raise SceneError(f"error_ratio: must be in (0, 1), got {er!r}")
+    mc = opts["max_cut"]
+    if isinstance(mc, bool) or not isinstance(mc, (int, np.integer)) or not 1 <= mc <= 1_000_000:
+        raise SceneError(f"max_cut: must be an integer in [1, 1000000], got {mc!r}")
+    gr = opts["grid_res"]
+    if isinstance(gr, bool) or not isinstance(gr, (int, np.integer)) or not 1 <= gr <= 4096:
+        raise SceneError(f"grid_res: must be an integer in [1, 4096], got {gr!r}")
+    ad = opts["angle_deg"]
+    if not (isinstance(ad, (int, float)) and math.isfinite(ad) and 0 <= ad <= 180):
+        raise SceneError(f"angle_deg: must be in [0, 180], got {ad!r}")
+    sd = opts["seed"]
+    if isinstance(sd, bool) or not isinstance(sd, (int, np.integer)) or sd < 0:
+        raise SceneError(f"seed: must be a non-negative integer, got {sd!r}")
+    return opts
+
+
+def gbuffer(scene: Scene, *, spp: int = 1, seed: int = 0):
+    """Trace camera rays. Returns (GBuffer of the first sample, all points incl. misses, hit mask,
+    seconds). Points are in scan order: pixel-major, then sample."""
+    tracer = tracer_for(scene)
+    cam = scene.camera
+    t0 = time.perf_counter()
+    o, d = cam.generate_rays(spp=spp, seed=seed)
+    hits = tracer.intersect(o, d)
+    surf = tracer.surface(o, d, hits)
+    seconds = time.perf_counter() - t0
+    h, w = cam.height, cam.width
+    mt = scene.material_table
+    mat = surf.material
+    albedo = np.where(surf.hit[:, None], mt.albedo[np.maximum(mat, 0)], 0).astype(np.float32)
+    wo = (-d).astype(np.float32)
+    first = slice(None, None, spp)
+    gb = GBuffer(
+        position=surf.position[first].reshape(h, w, 3),
+        normal=surf.normal[first].reshape(h, w, 3),
+        albedo=albedo[first].reshape(h, w, 3),
+        material=mat[first].reshape(h, w),
+        hit=surf.hit[first].reshape(h, w),
+        wo=wo[first].reshape(h, w, 3),
+    )
+    n = len(o)
+    pts = ShadingPoints(surf.position, surf.normal, wo, mat,
+                        np.repeat(np.arange(h * w, dtype=np.int64), spp),
+                        np.tile(np.arange(spp, dtype=np.int32), h * w))
+    assert len(pts) == n
+    return gb, pts, surf.hit, seconds
+
+
+def _pixel_subset(pixels, h: int, w: int) -> np.ndarray:
+    p = np.asarray(pixels)
+    if p.ndim == 2 and p.shape[1] == 2:  # (row, col)
+        if np.any((p[:, 0] < 0) | (p[:, 0] >= h) | (p[:, 1] < 0) | (p[:, 1] >= w)):
+            raise SceneError("pixels: (row, col) outside the image")
+        p = p[:, 0].astype(np.int64) * w + p[:, 1]
+    elif p.ndim == 1:
+        if np.any((p < 0) | (p >= h * w)):
+            raise SceneError("pixels: flat index outside the image")
+        p = p.astype(np.int64)
+    else:
+        raise SceneError(f"pixels: expected flat indices (k,) or (row, col) pairs (k, 2), got {p.shape}")
+    return np.unique(p)
+
+
+def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02, max_cut: int = 1000,
+           grid_res: int = 40, angle_deg: float = 10.0, seed: int = 0, spp: int = 1,
+           width: int | None = None, height: int | None = None, pixels=None, progress: bool = False,
+           **method_options) -> RenderResult:
+    """Render `scene` with one of the methods ("exact", "lightcuts", "spatial", "reconstruction",
+    "coherent").
+
+    **Arguments:**
+
+    - `error_ratio`, `max_cut`: the Lightcuts criterion (DESIGN.md §3).
+    - `grid_res`, `angle_deg`: the spatial clustering of the paper (DESIGN.md §4).
+    - `seed`: representatives of the light tree and camera jitter.
+    - `spp`: camera samples per pixel (1: through the pixel centre; more: stratified, jittered,
+      box filter).
+    - `width`, `height`: override the camera resolution.
+    - `pixels`: render only these pixels (flat indices or `(row, col)` pairs); the rest of the
+      image is zero. Used for ground truth on big scenes.
+    - `progress`: show a tqdm bar on stderr.
+    - other keyword arguments go to the method (e.g. ``block_size`` of reconstruction cuts).
+
+    **Returns:** a `RenderResult`.
+    """
+    t_start = time.perf_counter()
+    opts = _check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
+                               angle_deg=angle_deg, seed=seed))
+    opts.update(method_options)
+    fn = _method(method)
+    if width is not None or height is not None:
+        scene = scene.with_camera(scene.camera.with_resolution(width, height))
+    cam = scene.camera
+    h, w = cam.height, cam.width
+    t0 = time.perf_counter()
+    tracer = tracer_for(scene)
+    t_embree = time.perf_counter() - t0
+    tracer.reset_stats()
+    gb, pts, hit, t_camera = gbuffer(scene, spp=spp, seed=seed)
+    subset = None
+    sel = hit
+    if pixels is not None:
+        subset = _pixel_subset(pixels, h, w)
+        mask = np.zeros(h * w, bool)
+        mask[subset] = True
+        sel = hit & mask[pts.pixel]
+    idx = np.nonzero(sel)[0]
+    points = pts.subset(idx)
+    camera_rays = tracer.rays_traced
+    tracer.reset_stats()
+    out = fn(RenderContext(scene, tracer, points, dict(opts, spp=spp), progress))
+    radiance = np.asarray(out.radiance, np.float32)
+    if radiance.shape != (len(points), 3):
+        raise RuntimeError(f"method {method!r} returned radiance of shape {radiance.shape}")
+    # Box filter: average the samples of each pixel (misses count as black).
+    image = np.zeros((h * w, 3), np.float64)
+    np.add.at(image, points.pixel, radiance)
+    image = (image / spp).astype(np.float32).reshape(h, w, 3)
+    maps = {}
+    stats: dict = {}
+    npix_points = max(len(points), 1)
+    for key, val in out.per_point.items():
+        val = np.asarray(val)
+        per = np.zeros((h * w,) + val.shape[1:], np.float64)
+        np.add.at(per, points.pixel, val)
+        cnt = np.bincount(points.pixel, minlength=h * w).astype(np.float64)
+        cnt = cnt.reshape((-1,) + (1,) * (val.ndim - 1))
+        maps[key] = (per / np.maximum(cnt, 1)).astype(np.float32).reshape((h, w) + val.shape[1:])
+        if val.ndim == 1:
+            stats[f"{key}_mean"] = float(val.sum() / npix_points)
+    stats.update(out.stats)
+    stats.setdefault("shadow_rays", int(tracer.rays_traced))
+    stats.update(
+        method=method,
+        scene=scene.name,
+        width=w,
+        height=h,
+        spp=spp,
+        points=int(len(points)),
+        pixels_rendered=int(h * w if subset is None else len(subset)),
+        lights=int(len(scene.lights)),
+        triangles=int(scene.num_triangles),
+        camera_rays=int(camera_rays),
+        time_embree_build_s=float(t_embree),
+        time_camera_s=float(t_camera),
+        time_embree_s=float(tracer.seconds),
+    )
+    stats["time_total_s"] = float(time.perf_counter() - t_start)
+    for k, v in opts.items():
+        if isinstance(v, (int, float, str, bool)):
+            stats.setdefault(f"param_{k}", v)
+    return RenderResult(image=image, gbuffer=gb, stats=stats, maps=maps, method=method,
+                        options=dict(opts, spp=spp), pixels=subset)
