@@ -96,7 +96,8 @@ class RenderResult:
 
     @property
     def pixel_values(self) -> np.ndarray:
-        """`(k, 3)` radiance of the rendered pixels (all pixels when no subset was asked)."""
+        """`(k, 3)` radiance of the rendered pixels, in increasing flat index (all pixels when no subset
+        was asked)."""
         flat = self.image.reshape(-1, 3)
         return flat if self.pixels is None else flat[self.pixels]
 

@@ -1,0 +1,171 @@
+"""The `jaxcuts` command line.
+
+    jaxcuts render SCENE [-o out.exr] [--method M] [--width W --height H] [--seed S] [--spp N]
+                         [--stats out.json] [--quiet] [-D key=value ...]
+    jaxcuts bench {build,lightcuts,table2,fig4,fig6} [...]
+    jaxcuts fetch [NAME ...] [--list]
+    jaxcuts batch SWEEP --out DIR [--workers N] [--scheduler ADDRESS]
+    jaxcuts report DIR
+    jaxcuts tune SCENE
+
+Bad input (a broken scene, an invalid parameter) prints one line ``jaxcuts: error: ...`` and exits
+with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import sys
+import time
+from pathlib import Path
+
+from ._scene import SceneError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's default prints the usage too)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _add_render_args(p: argparse.ArgumentParser):
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("-o", "--output", help="output EXR (default: SCENE_NAME.exr); a PNG preview is written beside it")
+    p.add_argument("-m", "--method", default="lightcuts",
+                   help="exact | lightcuts | spatial | reconstruction | coherent (default: lightcuts)")
+    p.add_argument("--width", type=int, help="image width (overrides the scene camera)")
+    p.add_argument("--height", type=int, help="image height (overrides the scene camera)")
+    p.add_argument("--seed", type=int, default=0, help="seed of representatives and camera jitter (default 0)")
+    p.add_argument("--spp", type=int, default=1, help="camera samples per pixel (default 1: pixel centres)")
+    p.add_argument("--error-ratio", type=float, default=0.02, help="Lightcuts error ratio (default 0.02)")
+    p.add_argument("--max-cut", type=int, default=1000, help="largest cut (default 1000)")
+    p.add_argument("--grid-res", type=int, default=40, help="spatial method: grid cells along the longest side")
+    p.add_argument("--angle-deg", type=float, default=10.0, help="spatial method: normal angle threshold")
+    p.add_argument("--stats", help="write the statistics as JSON to this file")
+    p.add_argument("--no-png", action="store_true", help="do not write PNG previews")
+    p.add_argument("--threads", type=int, help="Embree tracing threads (default: all cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scene field, e.g. -D camera.fov_deg=45 -D light.vpl.photons=2000")
+
+
+def _cmd_render(args) -> int:
+    import os
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SceneError(f"--threads: must be at least 1, got {args.threads}")
+        os.environ["JAXCUTS_THREADS"] = str(args.threads)
+    from ._config import enable_compilation_cache
+
+    enable_compilation_cache()
+    from ._io import save_result, write_json
+    from ._loader import load_scene
+    from ._render import render
+
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene, overrides=args.defines, progress=not args.quiet)
+    t_load = time.perf_counter() - t0
+    result = render(scene, args.method, error_ratio=args.error_ratio, max_cut=args.max_cut,
+                    grid_res=args.grid_res, angle_deg=args.angle_deg, seed=args.seed, spp=args.spp,
+                    width=args.width, height=args.height, progress=not args.quiet)
+    result.stats["time_scene_load_s"] = t_load
+    out = Path(args.output) if args.output else Path(f"{Path(args.scene).stem}.exr")
+    written = save_result(result, out, png=not args.no_png)
+    if args.stats:
+        write_json(args.stats, result.stats)
+    if not args.quiet:
+        s = result.stats
+        parts = [f"{s['width']}x{s['height']} {args.method}", f"{s['time_total_s']:.2f} s render",
+                 f"{t_load:.2f} s load"]
+        if "cut_size_mean" in s and args.method != "exact":
+            parts.append(f"cut {s['cut_size_mean']:.1f}")
+        if "search_steps_mean" in s:
+            parts.append(f"steps {s['search_steps_mean']:.1f}")
+        parts.append(f"{s.get('shadow_rays', 0):,} shadow rays")
+        print("jaxcuts: " + ", ".join(parts), file=sys.stderr)
+        print("jaxcuts: wrote " + ", ".join(str(p) for p in written.values()), file=sys.stderr)
+    return 0
+
+
+_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6")
+
+
+def _cmd_bench(args) -> int:
+    mod = importlib.import_module(f"jaxcuts.bench.{args.which}")
+    return int(mod.main(args.rest) or 0)
+
+
+def _lazy(module: str, fn: str):
+    def run(args):
+        return int(getattr(importlib.import_module(module), fn)(args) or 0)
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = _Parser(prog="jaxcuts", description="Lightcuts and spatially clustered lightcuts in JAX + Embree.")
+    p.add_argument("--version", action="version", version=f"jaxcuts {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("render", help="render a scene to EXR (+ PNG preview)")
+    _add_render_args(r)
+    r.set_defaults(func=_cmd_render)
+
+    b = sub.add_parser("bench", help="benchmarks and the paper's experiments")
+    b.add_argument("which", choices=_BENCHES)
+    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see jaxcuts bench NAME --help)")
+    b.set_defaults(func=_cmd_bench)
+
+    for name, (module, fn, helptext, setup) in _EXTRA_COMMANDS.items():
+        sp = sub.add_parser(name, help=helptext)
+        importlib.import_module(module)  # cheap modules only: they import heavy parts lazily
+        getattr(importlib.import_module(module), setup)(sp)
+        sp.set_defaults(func=_lazy(module, fn))
+    return p
+
+
+# name -> (module, run function, help, parser setup function); registered when the module exists.
+_EXTRA_COMMANDS: dict = {}
+
+
+def _register_extra():
+    candidates = {
+        "fetch": ("jaxcuts._fetch", "cli_main", "download real assets into the cache", "cli_setup"),
+        "batch": ("jaxcuts._batch", "cli_main", "run a parameter sweep (resumable; local or Dask)", "cli_setup"),
+        "report": ("jaxcuts._report", "cli_main", "summarise a sweep's results", "cli_setup"),
+        "tune": ("jaxcuts._tune", "cli_main", "fit grid_res and angle_deg of the spatial method", "cli_setup"),
+    }
+    for name, spec in candidates.items():
+        if importlib.util.find_spec(spec[0]) is not None:
+            _EXTRA_COMMANDS[name] = spec
+
+
+def main(argv=None) -> int:
+    _register_extra()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except SceneError as e:
+        print(f"jaxcuts: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("jaxcuts: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except OSError as e:  # unwritable output, full disk: say which file, keep it to one line
+        print(f"jaxcuts: error: {e}", file=sys.stderr)
+        return 1
+
+
+def _json_print(obj):  # used by subcommands that print JSON
+    print(json.dumps(obj, indent=2, default=str))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
