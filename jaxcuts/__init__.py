@@ -3,11 +3,16 @@
 The public API is exactly what this file re-exports (DESIGN.md §7).
 """
 
-from ._lights import (DIRECTIONAL as DIRECTIONAL, OMNI as OMNI, ORIENTED as ORIENTED,
-                      Lights as Lights)
+from ._lights import (AREA as AREA, DIRECTIONAL as DIRECTIONAL, ENVIRONMENT as ENVIRONMENT,
+                      OMNI as OMNI, ORIENTED as ORIENTED, VPL as VPL, Lights as Lights)
 from ._radiometry import luminance as luminance
 from ._render import (GBuffer as GBuffer, RenderResult as RenderResult, ShadingPoints as ShadingPoints,
                       render as render)
+from ._sources import (cylinder_emitter as cylinder_emitter, environment_lights as environment_lights,
+                       instant_radiosity as instant_radiosity, read_environment as read_environment,
+                       rectangle_emitter as rectangle_emitter, sky_image as sky_image,
+                       sphere_emitter as sphere_emitter)
+from ._tree import LightTree as LightTree, build_tree as build_tree, tree_for as tree_for, tree_stats as tree_stats
 from ._scene import (BlinnPhong as BlinnPhong, Camera as Camera, Diffuse as Diffuse, Mesh as Mesh,
                      Scene as Scene, SceneError as SceneError)
 

@@ -48,13 +48,19 @@ def _unit(value, field):
 
 
 def _intensity(value, n, field):
-    arr = np.asarray(value, dtype=np.float64)
+    # A scalar or an RGB triple (3,) applies to every light; per-light greys are (N,) or (N, 1).
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError(f"lights.{field}: not a numeric array") from None
     if arr.ndim == 0:
         arr = np.full((n, 3), float(arr))
-    elif arr.shape == (3,) and n != 3:
+    elif arr.shape == (3,):
         arr = np.broadcast_to(arr, (n, 3))
     elif arr.ndim == 1 and arr.shape[0] == n:
         arr = np.repeat(arr[:, None], 3, axis=1)
+    elif arr.ndim == 2 and arr.shape == (n, 1):
+        arr = np.repeat(arr, 3, axis=1)
     arr = _array(arr, (3,), field, np.float64)
     if len(arr) != n:
         raise SceneError(f"lights.{field}: expected {n} rows, got {len(arr)}")
