@@ -13,6 +13,7 @@ from ._sources import (cylinder_emitter as cylinder_emitter, environment_lights 
                        rectangle_emitter as rectangle_emitter, sky_image as sky_image,
                        sphere_emitter as sphere_emitter)
 from ._tree import LightTree as LightTree, build_tree as build_tree, tree_for as tree_for, tree_stats as tree_stats
+from ._loader import load_scene as load_scene
 from ._scene import (BlinnPhong as BlinnPhong, Camera as Camera, Diffuse as Diffuse, Mesh as Mesh,
                      Scene as Scene, SceneError as SceneError)
 

@@ -75,6 +75,21 @@ class MethodOutput:
     radiance: np.ndarray
     per_point: dict = dataclasses.field(default_factory=dict)
     stats: dict = dataclasses.field(default_factory=dict)
+    cuts: "CutSet | None" = None
+
+
+@dataclasses.dataclass
+class CutSet:
+    """The final cuts of a render, held fixed for differentiable shading (`jaxcuts.shading_function`).
+
+    Row i belongs to shading point i of `points`; `nodes[i]` lists its cut's node ids (padded with
+    -1) in `tree`, and `visible[i]` the visibility of each node's representative at that point.
+    """
+
+    points: ShadingPoints
+    nodes: np.ndarray  # (n, K) int32, -1 = empty slot
+    visible: np.ndarray  # (n, K) bool
+    tree: Any  # jaxcuts._tree.LightTree
 
 
 @dataclasses.dataclass
@@ -93,6 +108,7 @@ class RenderResult:
     method: str
     options: dict
     pixels: np.ndarray | None = None
+    cuts: CutSet | None = None
 
     @property
     def pixel_values(self) -> np.ndarray:
@@ -114,7 +130,7 @@ METHODS: dict[str, str] = {
 DEFAULTS = dict(error_ratio=0.02, max_cut=1000, grid_res=40, angle_deg=10.0, seed=0)
 
 
-def _method(name: str) -> Callable[[RenderContext], MethodOutput]:
+def get_method(name: str) -> Callable[[RenderContext], MethodOutput]:
     if name not in METHODS:
         raise SceneError(f"method: unknown method {name!r} (choose from {', '.join(METHODS)})")
     mod, fn = METHODS[name].split(":")
@@ -127,7 +143,14 @@ def _method(name: str) -> Callable[[RenderContext], MethodOutput]:
     return getattr(module, fn)
 
 
-def _check_options(opts: dict) -> dict:
+def check_options(opts: dict, *, spp: int = 1, width: int | None = None, height: int | None = None) -> dict:
+    """Validate the common render options (raises `SceneError` naming the parameter); returns `opts`."""
+    if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or not 1 <= spp <= 4096:
+        raise SceneError(f"spp: must be a positive integer (at most 4096), got {spp!r}")
+    for name, val in (("width", width), ("height", height)):
+        if val is not None and (isinstance(val, bool) or not isinstance(val, (int, np.integer))
+                                or not 1 <= val <= 16384):
+            raise SceneError(f"{name}: must be an integer in [1, 16384], got {val!r}")
     er = opts["error_ratio"]
     if not (isinstance(er, (int, float)) and math.isfinite(er) and 0 < er < 1):
         raise SceneError(f"error_ratio: must be in (0, 1), got {er!r}")
@@ -216,10 +239,10 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     **Returns:** a `RenderResult`.
     """
     t_start = time.perf_counter()
-    opts = _check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
-                               angle_deg=angle_deg, seed=seed))
+    opts = check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
+                              angle_deg=angle_deg, seed=seed), spp=spp, width=width, height=height)
     opts.update(method_options)
-    fn = _method(method)
+    fn = get_method(method)
     if width is not None or height is not None:
         scene = scene.with_camera(scene.camera.with_resolution(width, height))
     cam = scene.camera
@@ -282,4 +305,5 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
         if isinstance(v, (int, float, str, bool)):
             stats.setdefault(f"param_{k}", v)
     return RenderResult(image=image, gbuffer=gb, stats=stats, maps=maps, method=method,
-                        options=dict(opts, spp=spp), pixels=subset)
+                        options=dict(opts, spp=spp), pixels=subset, cuts=out.cuts)
+_check_options = check_options  # old private name (kept until _batch.py moves over)

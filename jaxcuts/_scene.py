@@ -216,7 +216,8 @@ class Camera:
             raise _fail("camera.up", "must not be parallel to the viewing direction")
 
     def with_resolution(self, width: int | None = None, height: int | None = None) -> "Camera":
-        return dataclasses.replace(self, width=width or self.width, height=height or self.height)
+        return dataclasses.replace(self, width=self.width if width is None else width,
+                                   height=self.height if height is None else height)
 
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Orthonormal (right, up, forward) of the camera."""

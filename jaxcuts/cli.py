@@ -63,8 +63,13 @@ def _cmd_render(args) -> int:
     enable_compilation_cache()
     from ._io import save_result, write_json
     from ._loader import load_scene
-    from ._render import render
+    from ._render import check_options, get_method, render
 
+    # Validate every parameter before the (possibly long) scene load.
+    check_options(dict(error_ratio=args.error_ratio, max_cut=args.max_cut, grid_res=args.grid_res,
+                       angle_deg=args.angle_deg, seed=args.seed), spp=args.spp, width=args.width,
+                  height=args.height)
+    get_method(args.method)
     t0 = time.perf_counter()
     scene = load_scene(args.scene, overrides=args.defines, progress=not args.quiet)
     t_load = time.perf_counter() - t0

@@ -1,0 +1,813 @@
+"""The jaxcuts scene format (TOML) and its loader.
+
+A scene file is TOML (one scene per file). Tables, in the spirit of Mitsuba's XML and pbrt's scene
+files but flat and typed::
+
+    [scene]
+    name = "cornell"          # optional (default: the file's stem)
+    seed = 0                  # optional: base seed of every sampled light set (default 0)
+    description = "..."       # optional, free text
+
+    [camera]                  # a pinhole camera; fov_deg is the *vertical* field of view
+    eye = [0, 1, 3.9]         # required
+    target = [0, 1, 0]        # required
+    up = [0, 1, 0]            # default +y
+    fov_deg = 40              # default 60, in (0, 180)
+    width = 640               # default 640, in [1, 16384]
+    height = 480              # default 480
+
+    [materials.white]         # DESIGN.md §1
+    type = "diffuse"          # "diffuse" | "blinnphong"
+    albedo = [0.73, 0.73, 0.73]                 # RGB in [0, 1] or one grey number
+    [materials.glossy]
+    type = "blinnphong"
+    albedo = 0.5
+    specular = [0.3, 0.3, 0.3]                  # default 0.3
+    exponent = 64                               # default 32
+
+    [[mesh]]                  # a mesh file, through trimesh (OBJ, PLY, STL, GLB/GLTF, OFF, ...)
+    file = "models/bunny.obj" # relative to this TOML file; a multi-mesh GLB scene is flattened
+    material = "glossy"       # required (file materials and textures are ignored)
+    transform = { scale = 2.0, rotate_deg = 30, axis = [0, 1, 0], translate = [0, 0.5, 0] }
+    smooth = false            # interpolate area-weighted vertex normals (default: false for files)
+    name = "bunny"            # optional, for messages
+
+    [[mesh]]                  # a shape made on the fly (jaxcuts._procedural)
+    shape = "box"             # center, size (3-vector or number)
+    # shape = "plane"         # center, size = [su, sv], normal (default +y), subdivisions (1)
+    # shape = "sphere"        # center, radius, segments (32), rings (16); smooth by default
+    # shape = "cylinder"      # base (centre of the bottom), axis (+y), radius, height, segments (32),
+    #                         # rings (1), caps (true); smooth sides by default
+    material = "white"
+    transform = { rotate_deg = 15 }             # applied after the shape: scale, rotate, translate
+
+    [[mesh]]                  # a procedural scene (temple, conference, hall)
+    shape = "procedural"
+    generator = "temple"
+    params = { columns_x = 6 }                  # keyword arguments of the generator (optional)
+    # Its parts carry the generator's material names with default materials; a [materials.NAME]
+    # table of the same name replaces the default, and may omit `type` to change single fields.
+
+    [[light]]                 # explicit point lights: one or an array of positions
+    type = "omni"             # position = [x, y, z] or [[x, y, z], ...]; intensity (RGB, W/sr)
+    # type = "oriented"       # position, normal, intensity (along the normal, cosine falloff)
+    # type = "directional"    # direction (towards the light), irradiance
+    [[light]]                 # area emitters, sampled by `count` stratified oriented lights each
+    type = "rectangle"        # center, edge_u, edge_v (full edges), radiance, count, two_sided
+    # type = "cylinder"       # base, axis, radius, height, radiance, count (lateral surface)
+    # type = "sphere"         # center, radius, radiance, count
+    center = [0, 1.98, 0]     # an array of centres (base for cylinders) makes one emitter each,
+    edge_u = [0.5, 0, 0]      # `count` samples apiece
+    edge_v = [0, 0, 0.4]      # the rectangle faces cross(edge_u, edge_v)
+    radiance = [17, 12, 4]
+    count = 256
+    seed = 3                  # optional; default derived from scene.seed and the entry's index
+    [[light]]
+    type = "environment"      # directions importance-sampled from a lat-long HDR map
+    file = "sky.exr"          # EXR (or .hdr), relative to this file ... or a procedural sky:
+    # sky = { sun_direction = [0.5, 0.6, 0.3], turbidity = 3.0 }   # any sky_image() argument
+    count = 4096
+    scale = 1.0               # radiance multiplier; rotation_deg turns the map about +y
+    [[light]]
+    type = "vpl"              # instant radiosity from all the non-VPL lights above
+    photons = 5000            # photon paths; each leaves up to `bounces` VPLs
+    bounces = 2               # default 2
+    clamp = 20                # optional: VPL luminance at most clamp x the mean
+    seed = 1
+
+Conventions and choices (DESIGN.md is silent on these):
+
+- **Emitters are not geometry.** Area emitters, environment maps and VPLs are point / directional
+  lights only: they do not occlude and the camera does not see them. Put a fixture (a thin box) just
+  behind an emitter if it should be visible; the shipped scenes do.
+- **VPLs are traced last**, after every other light exists, from all the non-VPL lights together
+  (`jaxcuts._sources.instant_radiosity`), with the Embree scene that later renders reuse
+  (`Scene.with_lights` keeps it).
+- **Seeds.** An entry without `seed` gets one derived from ``(scene.seed, entry index, emitter index)``
+  (``numpy.random.SeedSequence``), so adding a light does not reshuffle the others.
+- **Overrides** (``-D key=value`` in the CLI, `overrides` here) are dotted paths into the parsed
+  file, applied before anything is built; values are TOML values, and a value that does not parse
+  (``mesh.0.file=other.obj``) is taken as a bare string. Paths: ``scene.seed``, ``camera.width``,
+  ``materials.floor.albedo``, ``mesh.0.file``, ``light.0.count``, ``light.vpl.photons`` (an entry
+  selected by its type, or a mesh by its shape / generator, when that is unique),
+  ``light.2.sky.turbidity`` (into inline tables). An unknown section, entry or field is an error.
+- **Errors** are `jaxcuts.SceneError` (a `ValueError`) with a one-line message
+  ``FILE: FIELD: what is wrong`` (a mesh's own checks read ``FILE: mesh 'mesh.N (path)': ...``).
+  Degenerate triangles are dropped with a warning; NaN/inf vertices, missing files, unknown fields or
+  types, wrong value types and out-of-range numbers are errors.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import math
+import sys
+import time
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _procedural as proc
+from ._lights import Lights
+from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene, SceneError
+
+__all__ = ["load_scene", "build_scene", "parse_overrides", "apply_overrides", "FIELDS"]
+
+_REQUIRED = object()
+
+TOP_LEVEL = ("scene", "camera", "materials", "mesh", "light")
+SCENE_FIELDS = ("name", "seed", "description")
+CAMERA_FIELDS = ("eye", "target", "up", "fov_deg", "width", "height")
+MATERIAL_FIELDS = {"diffuse": ("type", "albedo"),
+                   "blinnphong": ("type", "albedo", "specular", "exponent")}
+MESH_COMMON = ("material", "transform", "smooth", "name")
+MESH_FIELDS = {
+    "file": ("file",) + MESH_COMMON,
+    "box": ("shape", "center", "size") + MESH_COMMON,
+    "plane": ("shape", "center", "size", "normal", "subdivisions") + MESH_COMMON,
+    "sphere": ("shape", "center", "radius", "segments", "rings") + MESH_COMMON,
+    "cylinder": ("shape", "base", "axis", "radius", "height", "segments", "rings", "caps") + MESH_COMMON,
+    "procedural": ("shape", "generator", "params", "transform", "smooth", "name"),
+}
+TRANSFORM_FIELDS = ("scale", "rotate_deg", "axis", "translate")
+LIGHT_FIELDS = {
+    "omni": ("type", "position", "intensity"),
+    "oriented": ("type", "position", "normal", "intensity"),
+    "directional": ("type", "direction", "irradiance"),
+    "rectangle": ("type", "center", "edge_u", "edge_v", "radiance", "count", "two_sided", "seed"),
+    "cylinder": ("type", "base", "axis", "radius", "height", "radiance", "count", "seed"),
+    "sphere": ("type", "center", "radius", "radiance", "count", "seed"),
+    "environment": ("type", "file", "sky", "count", "scale", "rotation_deg", "seed"),
+    "vpl": ("type", "photons", "bounces", "clamp", "seed"),
+}
+FIELDS = dict(top=TOP_LEVEL, scene=SCENE_FIELDS, camera=CAMERA_FIELDS, materials=MATERIAL_FIELDS,
+              mesh=MESH_FIELDS, transform=TRANSFORM_FIELDS, light=LIGHT_FIELDS)
+
+MAX_COUNT = 10_000_000  # samples per emitter / environment
+MAX_PHOTONS = 50_000_000
+MAX_BOUNCES = 64
+MAX_TESSELLATION = 4096
+
+
+class _Err(SceneError):
+    """A loader error whose message already names its field (the file is added at the top)."""
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split("\n")).strip()
+
+
+@contextlib.contextmanager
+def _context(field: str):
+    """Prefix errors raised by the scene classes / light samplers with the entry they come from."""
+    try:
+        yield
+    except _Err:
+        raise
+    except (SceneError, ValueError, TypeError, KeyError, OverflowError) as e:
+        msg = _one_line(e.args[0] if isinstance(e, KeyError) and e.args else e)
+        raise _Err(f"{field}: {msg}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# Typed field readers (each names the full field path in its error)
+# ----------------------------------------------------------------------------------------------
+def _check_fields(table, allowed, where: str, what: str = "field"):
+    if not isinstance(table, dict):
+        raise _Err(f"{where}: expected a table, got {type(table).__name__}")
+    unknown = [k for k in table if k not in allowed]
+    if unknown:
+        raise _Err(f"{where}.{unknown[0]}: unknown {what} (allowed: {', '.join(allowed)})")
+
+
+def _present(table: dict, key: str, where: str, default):
+    if key in table:
+        return True
+    if default is _REQUIRED:
+        raise _Err(f"{where}.{key}: missing required field")
+    return False
+
+
+def _number(table, key, where, *, default=_REQUIRED, lo=None, hi=None, lo_open=False, hi_open=False,
+            integer=False):
+    if not _present(table, key, where, default):
+        return default
+    val = table[key]
+    kind = "an integer" if integer else "a number"
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or (integer and not isinstance(val, int)):
+        raise _Err(f"{where}.{key}: expected {kind}, got {val!r}")
+    if not math.isfinite(val):
+        raise _Err(f"{where}.{key}: must be finite, got {val!r}")
+    bad_lo = lo is not None and (val <= lo if lo_open else val < lo)
+    bad_hi = hi is not None and (val >= hi if hi_open else val > hi)
+    if bad_lo or bad_hi:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open or hi is None else "]"
+        rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+        raise _Err(f"{where}.{key}: must be in {rng}, got {val!r}")
+    return val
+
+
+def _numeric_array(val, key, where, tail: int | None = 3, *, allow_scalar=False) -> np.ndarray:
+    """A float array whose last axis is `tail` (or a scalar, when allowed), every entry a number."""
+    def flat(x):
+        if isinstance(x, list):
+            for y in x:
+                yield from flat(y)
+        else:
+            yield x
+
+    for x in flat(val):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise _Err(f"{where}.{key}: expected numbers, got {x!r}")
+    try:
+        arr = np.asarray(val, dtype=np.float64)
+    except ValueError:
+        raise _Err(f"{where}.{key}: ragged array {val!r}") from None
+    if arr.ndim == 0:
+        if not allow_scalar:
+            raise _Err(f"{where}.{key}: expected a {tail}-vector, got {val!r}")
+    elif tail is not None and arr.shape[-1] != tail:
+        raise _Err(f"{where}.{key}: expected {tail} components, got shape {list(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise _Err(f"{where}.{key}: values must be finite")
+    return arr
+
+
+def _vector(table, key, where, *, default=_REQUIRED, n=3, nonzero=False, positive=False,
+            allow_scalar=False, many=False):
+    """A `n`-vector (``many``: also a list of them, returned as ``(k, n)``)."""
+    if not _present(table, key, where, default):
+        return None if default is None else np.asarray(default, np.float64)
+    arr = _numeric_array(table[key], key, where, n, allow_scalar=allow_scalar)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.ndim > (2 if many else 1) or (arr.ndim == 2 and len(arr) == 0):
+        raise _Err(f"{where}.{key}: expected a {n}-vector{' or a list of them' if many else ''}, "
+                   f"got shape {list(arr.shape)}")
+    if nonzero and np.any(np.linalg.norm(arr, axis=-1) < 1e-12):
+        raise _Err(f"{where}.{key}: must be non-zero")
+    if positive and np.any(arr <= 0):
+        raise _Err(f"{where}.{key}: components must be positive, got {arr.tolist()}")
+    return arr
+
+
+def _rgb_field(table, key, where, *, default=_REQUIRED, per_row: bool = False):
+    """A non-negative RGB (or grey number); with `per_row` also a list of RGB rows."""
+    if not _present(table, key, where, default):
+        return default
+    arr = _numeric_array(table[key], key, where, None, allow_scalar=True)
+    ok = arr.ndim == 0 or arr.shape == (3,) or (per_row and arr.ndim == 2 and arr.shape[1] == 3) \
+        or (per_row and arr.ndim == 1)
+    if not ok:
+        raise _Err(f"{where}.{key}: expected a number or an RGB triple, got shape {list(arr.shape)}")
+    if np.any(arr < 0):
+        raise _Err(f"{where}.{key}: must be non-negative, got {table[key]!r}")
+    return arr
+
+
+def _string(table, key, where, *, default=_REQUIRED, choices=None):
+    if not _present(table, key, where, default):
+        return default
+    val = table[key]
+    if not isinstance(val, str):
+        raise _Err(f"{where}.{key}: expected a string, got {val!r}")
+    if choices is not None and val not in choices:
+        raise _Err(f"{where}.{key}: unknown value {val!r} (allowed: {', '.join(choices)})")
+    return val
+
+
+def _boolean(table, key, where, *, default=_REQUIRED):
+    if not _present(table, key, where, default):
+        return default
+    val = table[key]
+    if not isinstance(val, bool):
+        raise _Err(f"{where}.{key}: expected true or false, got {val!r}")
+    return val
+
+
+def _count(table, key, where, *, default=_REQUIRED, hi=MAX_COUNT, lo=1):
+    return _number(table, key, where, default=default, lo=lo, hi=hi, integer=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# Overrides
+# ----------------------------------------------------------------------------------------------
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()
+
+
+def parse_overrides(overrides) -> list[tuple[str, Any]]:
+    """Normalise overrides: a dict ``{path: value}`` (string values are parsed as TOML values) or a
+    list of ``"path=value"`` strings. Returns ``[(path, value), ...]`` in order."""
+    if overrides is None:
+        return []
+    out = []
+    if isinstance(overrides, dict):
+        for k, v in overrides.items():
+            out.append((str(k).strip(), _parse_value(v) if isinstance(v, str) else v))
+        return out
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    for item in overrides:
+        if not isinstance(item, str) or "=" not in item:
+            raise SceneError(f"override {item!r}: expected key=value")
+        k, v = item.split("=", 1)
+        if not k.strip():
+            raise SceneError(f"override {item!r}: empty key")
+        out.append((k.strip(), _parse_value(v.strip())))
+    return out
+
+
+_ALIASES = {"lights": "light", "meshes": "mesh", "material": "materials"}
+
+
+def _select(entries: list, selector: str, key: str, what: str, type_keys: tuple[str, ...]) -> dict:
+    if selector.lstrip("-").isdigit():
+        i = int(selector)
+        if not 0 <= i < len(entries):
+            raise SceneError(f"override {key!r}: {what} index {i} out of range (the file has "
+                             f"{len(entries)} {what} entr{'y' if len(entries) == 1 else 'ies'})")
+        return entries[i]
+    match = [e for e in entries if isinstance(e, dict) and any(e.get(t) == selector for t in type_keys)]
+    if len(match) != 1:
+        why = "no" if not match else f"{len(match)}"
+        raise SceneError(f"override {key!r}: {why} {what} entries of type {selector!r} "
+                         f"(select one by index)")
+    return match[0]
+
+
+def _table_fields(section: str, table: dict) -> tuple[str, ...] | None:
+    """The allowed fields of an entry of `section` given its (current) type, or None if unknown."""
+    if section == "light":
+        return LIGHT_FIELDS.get(table.get("type"))
+    if section == "mesh":
+        if "file" in table and "shape" not in table:
+            return MESH_FIELDS["file"]
+        return MESH_FIELDS.get(table.get("shape"))
+    return None
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    """Apply dotted-path overrides to a parsed scene dict in place (and return it)."""
+    for key, value in parse_overrides(overrides):
+        parts = key.split(".")
+        if any(not p for p in parts):
+            raise SceneError(f"override {key!r}: empty path component")
+        head = _ALIASES.get(parts[0], parts[0])
+        if head in ("scene", "camera"):
+            allowed = SCENE_FIELDS if head == "scene" else CAMERA_FIELDS
+            if len(parts) != 2 or parts[1] not in allowed:
+                raise SceneError(f"override {key!r}: unknown field (allowed: "
+                                 f"{', '.join(head + '.' + a for a in allowed)})")
+            data.setdefault(head, {})[parts[1]] = value
+        elif head == "materials":
+            if len(parts) != 3:
+                raise SceneError(f"override {key!r}: expected materials.NAME.FIELD")
+            allowed = sorted({f for fs in MATERIAL_FIELDS.values() for f in fs})
+            if parts[2] not in allowed:
+                raise SceneError(f"override {key!r}: unknown material field (allowed: {', '.join(allowed)})")
+            mats = data.setdefault("materials", {})
+            if not isinstance(mats, dict):
+                raise SceneError(f"override {key!r}: materials is not a table")
+            mats.setdefault(parts[1], {})[parts[2]] = value
+        elif head in ("mesh", "light"):
+            if len(parts) < 3:
+                raise SceneError(f"override {key!r}: expected {head}.INDEX.FIELD or {head}.TYPE.FIELD")
+            entries = data.get(head, [])
+            if not isinstance(entries, list):
+                raise SceneError(f"override {key!r}: {head} is not an array of tables")
+            type_keys = ("type",) if head == "light" else ("shape", "generator")
+            table = _select(entries, parts[1], key, head, type_keys)
+            allowed = _table_fields(head, table)
+            if allowed is not None and parts[2] not in allowed:
+                raise SceneError(f"override {key!r}: unknown field {parts[2]!r} "
+                                 f"(allowed: {', '.join(allowed)})")
+            for p in parts[2:-1]:
+                sub = table.setdefault(p, {})
+                if not isinstance(sub, dict):
+                    raise SceneError(f"override {key!r}: {p!r} is not a table")
+                table = sub
+            table[parts[-1]] = value
+        else:
+            raise SceneError(f"override {key!r}: unknown section {parts[0]!r} (allowed: "
+                             f"{', '.join(TOP_LEVEL)})")
+    return data
+
+
+# ----------------------------------------------------------------------------------------------
+# Building
+# ----------------------------------------------------------------------------------------------
+def _derived_seed(*key: int) -> int:
+    return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def _material(table: dict, where: str, default=None):
+    if not isinstance(table, dict):
+        raise _Err(f"{where}: expected a table, got {type(table).__name__}")
+    if "type" not in table and default is not None:
+        base_type = "blinnphong" if isinstance(default, BlinnPhong) else "diffuse"
+    else:
+        base_type = _string(table, "type", where, choices=tuple(MATERIAL_FIELDS))
+    _check_fields(table, MATERIAL_FIELDS[base_type], where)
+    if default is not None and (isinstance(default, BlinnPhong) == (base_type == "blinnphong")):
+        base = dict(albedo=default.albedo, **({"specular": default.specular, "exponent": default.exponent}
+                                              if isinstance(default, BlinnPhong) else {}))
+    else:
+        base = {}
+    grey = (0.8, 0.8, 0.8) if base_type == "diffuse" else (0.5, 0.5, 0.5)
+    albedo = _rgb_field(table, "albedo", where, default=base.get("albedo", grey))
+    with _context(where):
+        if base_type == "diffuse":
+            return Diffuse(albedo=albedo)
+        specular = _rgb_field(table, "specular", where, default=base.get("specular", (0.3, 0.3, 0.3)))
+        exponent = _number(table, "exponent", where, default=base.get("exponent", 32.0), lo=0, hi=1e5)
+        return BlinnPhong(albedo=albedo, specular=specular, exponent=exponent)
+
+
+def _transform(mesh: dict, where: str, v: np.ndarray, f: np.ndarray):
+    if "transform" not in mesh:
+        return v, f
+    t = mesh["transform"]
+    w = f"{where}.transform"
+    _check_fields(t, TRANSFORM_FIELDS, w)
+    scale = _vector(t, "scale", w, default=(1.0, 1.0, 1.0), allow_scalar=True)
+    if np.any(scale == 0):
+        raise _Err(f"{w}.scale: must be non-zero, got {scale.tolist()}")
+    angle = _number(t, "rotate_deg", w, default=0.0)
+    axis = _vector(t, "axis", w, default=(0.0, 1.0, 0.0), nonzero=True)
+    translate = _vector(t, "translate", w, default=(0.0, 0.0, 0.0))
+    v = proc.transform(v, scale=scale, rotate_deg=angle, axis=axis, translate=translate)
+    if np.prod(np.sign(scale)) < 0:  # a mirror keeps outward normals outward
+        f = f[:, ::-1].copy()
+    return v, f
+
+
+def _load_mesh_file(mesh: dict, where: str, base_dir: Path):
+    name = _string(mesh, "file", where)
+    path = (base_dir / name) if not Path(name).is_absolute() else Path(name)
+    if not path.is_file():
+        raise _Err(f"{where}.file: mesh file not found: {path}")
+    import trimesh
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            tm = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh raises many kinds
+        raise _Err(f"{where}.file: cannot read {path}: {_one_line(e) or type(e).__name__}") from None
+    faces = getattr(tm, "faces", None)
+    if faces is None or len(faces) == 0:
+        raise _Err(f"{where}.file: {path} holds no triangles")
+    return np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64), path
+
+
+def _shape(mesh: dict, shape: str, where: str):
+    seg = dict(default=32, lo=3, hi=MAX_TESSELLATION)
+    if shape == "box":
+        return proc.box(_vector(mesh, "center", where, default=(0.0, 0.0, 0.0)),
+                        _vector(mesh, "size", where, default=(1.0, 1.0, 1.0), positive=True,
+                                allow_scalar=True))
+    if shape == "plane":
+        return proc.plane(_vector(mesh, "center", where, default=(0.0, 0.0, 0.0)),
+                          _vector(mesh, "size", where, n=2, default=(1.0, 1.0), positive=True,
+                                  allow_scalar=True),
+                          normal=_vector(mesh, "normal", where, default=(0.0, 1.0, 0.0), nonzero=True),
+                          subdivisions=_count(mesh, "subdivisions", where, default=1, hi=MAX_TESSELLATION))
+    if shape == "sphere":
+        return proc.uv_sphere(_vector(mesh, "center", where, default=(0.0, 0.0, 0.0)),
+                              _number(mesh, "radius", where, default=1.0, lo=0, lo_open=True),
+                              segments=_count(mesh, "segments", where, **seg),
+                              rings=_count(mesh, "rings", where, default=16, lo=2, hi=MAX_TESSELLATION))
+    if shape == "cylinder":
+        return proc.cylinder(_vector(mesh, "base", where, default=(0.0, 0.0, 0.0)),
+                             _vector(mesh, "axis", where, default=(0.0, 1.0, 0.0), nonzero=True),
+                             _number(mesh, "radius", where, default=0.5, lo=0, lo_open=True),
+                             _number(mesh, "height", where, default=1.0, lo=0, lo_open=True),
+                             segments=_count(mesh, "segments", where, **seg),
+                             rings=_count(mesh, "rings", where, default=1, hi=MAX_TESSELLATION),
+                             caps=_boolean(mesh, "caps", where, default=True))
+    raise AssertionError(shape)
+
+
+def _meshes(data: dict, materials: dict, base_dir: Path, source: str) -> list[Mesh]:
+    entries = data.get("mesh")
+    if entries is None:
+        raise _Err("mesh: the scene has no geometry (add at least one [[mesh]] table)")
+    if not isinstance(entries, list) or not entries:
+        raise _Err("mesh: expected a non-empty array of tables ([[mesh]])")
+    out: list[Mesh] = []
+    for i, m in enumerate(entries):
+        where = f"mesh.{i}"
+        if not isinstance(m, dict):
+            raise _Err(f"{where}: expected a table, got {type(m).__name__}")
+        if ("file" in m) == ("shape" in m):
+            raise _Err(f"{where}: give exactly one of 'file' or 'shape' "
+                       f"(shapes: {', '.join(k for k in MESH_FIELDS if k != 'file')})")
+        shape = "file" if "file" in m else _string(m, "shape", where,
+                                                    choices=tuple(k for k in MESH_FIELDS if k != "file"))
+        _check_fields(m, MESH_FIELDS[shape], where)
+        label = _string(m, "name", where, default=None)
+        smooth = _boolean(m, "smooth", where, default=shape in ("sphere", "cylinder"))
+        if shape == "procedural":
+            gen = _string(m, "generator", where, choices=tuple(proc.GENERATORS))
+            params = m.get("params", {})
+            allowed = tuple(proc.generator_parameters(gen))
+            _check_fields(params, allowed, f"{where}.params", "parameter")
+            for k, val in params.items():
+                default = proc.generator_parameters(gen)[k]
+                ok = (isinstance(val, (int, float)) and not isinstance(val, bool)
+                      and (isinstance(val, int) or not isinstance(default, int)))
+                if not ok:
+                    kind = "an integer" if isinstance(default, int) else "a number"
+                    raise _Err(f"{where}.params.{k}: expected {kind}, got {val!r}")
+                if val <= 0:
+                    raise _Err(f"{where}.params.{k}: must be positive, got {val!r}")
+            with _context(f"{where}.params"):
+                parts, defaults = proc.cached_generate(gen, **params)
+            for v, f, mat_name in parts:
+                if mat_name in materials:
+                    mat = materials[mat_name]
+                else:
+                    mat = defaults[mat_name]
+                v, f = _transform(m, where, v, f)
+                out.append(_make_mesh(v, f, mat, smooth, f"{label or where}:{mat_name}", source))
+            continue
+        mat_name = _string(m, "material", where)
+        if mat_name not in materials:
+            known = ", ".join(sorted(materials)) or "none defined"
+            raise _Err(f"{where}.material: unknown material {mat_name!r} (known: {known})")
+        if shape == "file":
+            v, f, path = _load_mesh_file(m, where, base_dir)
+            name = f"{where} ({m['file']})" if label is None else f"{label} ({m['file']})"
+        else:
+            with _context(where):
+                v, f = _shape(m, shape, where)
+            name = label or f"{where} ({shape})"
+        v, f = _transform(m, where, v, f)
+        out.append(_make_mesh(v, f, materials[mat_name], smooth, name, source))
+    return out
+
+
+def _make_mesh(v, f, material, smooth: bool, name: str, source: str) -> Mesh:
+    normals = None
+    if smooth and np.all(np.isfinite(v)):
+        normals = proc.vertex_normals(v, f)
+    # Mesh checks NaN/inf vertices and drops degenerate triangles (with a warning naming the file).
+    return Mesh(v, f, material=material, normals=normals, name=name, source=source)
+
+
+def _area_emitter(light: dict, kind: str, where: str, seeds) -> list[Lights]:
+    from . import _sources as src
+
+    count = _count(light, "count", where)
+    radiance = _rgb_field(light, "radiance", where)
+    key = "base" if kind == "cylinder" else "center"
+    centres = _vector(light, key, where, many=True)
+    centres = centres.reshape(-1, 3)
+    out = []
+    with _context(where):
+        for j, c in enumerate(centres):
+            seed = seeds(j)
+            if kind == "rectangle":
+                out.append(src.rectangle_emitter(c, _vector(light, "edge_u", where),
+                                                 _vector(light, "edge_v", where), radiance, count,
+                                                 seed=seed, two_sided=_boolean(light, "two_sided", where,
+                                                                               default=False)))
+            elif kind == "cylinder":
+                out.append(src.cylinder_emitter(c, _vector(light, "axis", where, default=(0.0, 1.0, 0.0),
+                                                           nonzero=True),
+                                                _number(light, "radius", where, lo=0, lo_open=True),
+                                                _number(light, "height", where, lo=0, lo_open=True),
+                                                radiance, count, seed=seed))
+            else:
+                out.append(src.sphere_emitter(c, _number(light, "radius", where, lo=0, lo_open=True),
+                                              radiance, count, seed=seed))
+    return out
+
+
+def _environment(light: dict, where: str, base_dir: Path, seed: int) -> Lights:
+    from . import _sources as src
+
+    if ("file" in light) == ("sky" in light):
+        raise _Err(f"{where}: give exactly one of 'file' or 'sky'")
+    count = _count(light, "count", where)
+    scale = _number(light, "scale", where, default=1.0, lo=0, lo_open=True)
+    rotation = _number(light, "rotation_deg", where, default=0.0)
+    if "file" in light:
+        name = _string(light, "file", where)
+        path = (base_dir / name) if not Path(name).is_absolute() else Path(name)
+        if not path.is_file():
+            raise _Err(f"{where}.file: environment map not found: {path}")
+        with _context(f"{where}.file"):
+            image = src.read_environment(path)
+    else:
+        sky = light["sky"]
+        allowed = tuple(inspect.signature(src.sky_image).parameters)
+        _check_fields(sky, allowed, f"{where}.sky", "sky parameter")
+        with _context(f"{where}.sky"):
+            for k, val in sky.items():  # type check numbers early for a precise message
+                _numeric_array(val, k, f"{where}.sky", None, allow_scalar=True)
+            image = src.sky_image(**sky)
+    with _context(where):
+        return src.environment_lights(image, count, seed=seed, scale=scale, rotation_deg=rotation)
+
+
+def _explicit(light: dict, kind: str, where: str) -> Lights:
+    with _context(where):
+        if kind == "directional":
+            d = _vector(light, "direction", where, many=True, nonzero=True).reshape(-1, 3)
+            e = _rgb_field(light, "irradiance", where, per_row=True)
+            return Lights.directional(d, e)
+        p = _vector(light, "position", where, many=True).reshape(-1, 3)
+        i = _rgb_field(light, "intensity", where, per_row=True)
+        if kind == "omni":
+            return Lights.omni(p, i)
+        nrm = _vector(light, "normal", where, many=True, nonzero=True).reshape(-1, 3)
+        if len(nrm) == 1 and len(p) > 1:
+            nrm = np.repeat(nrm, len(p), axis=0)
+        return Lights.oriented(p, nrm, i)
+
+
+def _log(progress: bool, msg: str):
+    if progress:
+        print(f"[jaxcuts] {msg}", file=sys.stderr, flush=True)
+
+
+def build_scene(data: dict, *, base_dir=".", source: str | None = None, width: int | None = None,
+                height: int | None = None, progress: bool = False) -> Scene:
+    """Build a `Scene` from a parsed scene dict (the TOML's content, overrides applied).
+
+    **Arguments:** `data` (see the module docstring), `base_dir` (where relative file paths start),
+    `source` (the file name for messages), `width` / `height` (override the camera resolution),
+    `progress` (stage timings on stderr).
+
+    **Returns:** a `Scene` whose ``info`` holds the per-entry light counts and load timings.
+    """
+    src = source or "<scene>"
+    try:
+        return _build(data, Path(base_dir), src, width, height, progress)
+    except SceneError as e:
+        msg = _one_line(e)
+        if not msg.startswith(f"{src}:"):
+            msg = f"{src}: {msg}"
+        raise SceneError(msg) from None
+
+
+def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
+    t_start = time.perf_counter()
+    unknown = [k for k in data if k not in TOP_LEVEL]
+    if unknown:
+        raise _Err(f"{unknown[0]}: unknown section (allowed: {', '.join(TOP_LEVEL)})")
+    # [scene]
+    meta = data.get("scene", {})
+    _check_fields(meta, SCENE_FIELDS, "scene")
+    name = _string(meta, "name", "scene", default=Path(src).stem)
+    scene_seed = _count(meta, "seed", "scene", default=0, lo=0, hi=2 ** 31 - 1)
+    _string(meta, "description", "scene", default=None)
+    # [camera]
+    if "camera" not in data:
+        raise _Err("camera: missing required section [camera]")
+    cam = data["camera"]
+    _check_fields(cam, CAMERA_FIELDS, "camera")
+    w = width if width is not None else _count(cam, "width", "camera", default=640, hi=16384)
+    h = height if height is not None else _count(cam, "height", "camera", default=480, hi=16384)
+    with _context("camera"):
+        camera = Camera(eye=tuple(_vector(cam, "eye", "camera")),
+                        target=tuple(_vector(cam, "target", "camera")),
+                        up=tuple(_vector(cam, "up", "camera", default=(0.0, 1.0, 0.0), nonzero=True)),
+                        fov_deg=_number(cam, "fov_deg", "camera", default=60.0, lo=0, hi=180, lo_open=True,
+                                        hi_open=True),
+                        width=w, height=h)
+    # [materials.*]
+    mats_t = data.get("materials", {})
+    if not isinstance(mats_t, dict):
+        raise _Err("materials: expected tables [materials.NAME]")
+    gen_defaults: dict = {}
+    for m in data.get("mesh", []) if isinstance(data.get("mesh"), list) else []:
+        if isinstance(m, dict) and m.get("shape") == "procedural" and m.get("generator") in proc.GENERATORS:
+            gen_defaults.update(proc.generate_materials(m["generator"]))
+    materials = {}
+    for mname, table in mats_t.items():
+        materials[mname] = _material(table, f"materials.{mname}", gen_defaults.get(mname))
+    # [[mesh]]
+    t0 = time.perf_counter()
+    meshes = _meshes(data, materials, base_dir, src)
+    t_geometry = time.perf_counter() - t0
+    n_tri = sum(len(m.faces) for m in meshes)
+    _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
+    # [[light]]
+    entries = data.get("light")
+    if entries is None or (isinstance(entries, list) and not entries):
+        raise _Err("light: the scene has no lights (add at least one [[light]] table)")
+    if not isinstance(entries, list):
+        raise _Err("light: expected an array of tables ([[light]])")
+    t0 = time.perf_counter()
+    primary: list[Lights] = []
+    vpl_entries = []
+    light_info = []
+    for i, light in enumerate(entries):
+        where = f"light.{i}"
+        if not isinstance(light, dict):
+            raise _Err(f"{where}: expected a table, got {type(light).__name__}")
+        kind = _string(light, "type", where, choices=tuple(LIGHT_FIELDS))
+        _check_fields(light, LIGHT_FIELDS[kind], where)
+        explicit_seed = _count(light, "seed", where, default=None, lo=0, hi=2 ** 31 - 1)
+
+        def seeds(j, i=i, s=explicit_seed):
+            return (s + j) if s is not None else _derived_seed(scene_seed, i, j)
+
+        if kind == "vpl":
+            vpl_entries.append((i, light, where, seeds(0)))
+            continue
+        if kind in ("omni", "oriented", "directional"):
+            lights = [_explicit(light, kind, where)]
+        elif kind in ("rectangle", "cylinder", "sphere"):
+            lights = _area_emitter(light, kind, where, seeds)
+        else:
+            lights = [_environment(light, where, base_dir, seeds(0))]
+        n = sum(len(x) for x in lights)
+        primary.extend(lights)
+        light_info.append(dict(entry=where, type=kind, lights=n))
+    primary_lights = Lights.concat(primary)
+    t_lights = time.perf_counter() - t0
+    if vpl_entries and len(primary_lights) == 0:
+        raise _Err(f"{vpl_entries[0][2]}: VPLs need at least one non-VPL light to be traced from")
+    with _context("scene"):
+        scene = Scene(meshes, primary_lights, camera, name=name, source=src)
+    _log(progress, f"{src}: {len(primary_lights):,} lights sampled ({t_lights:.2f} s)")
+    t_vpl = t_embree = 0.0
+    if vpl_entries:
+        from . import _sources as sources
+        from ._embree import tracer_for
+
+        t0 = time.perf_counter()
+        tracer = tracer_for(scene)
+        t_embree = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        vpls = []
+        for i, light, where, seed in vpl_entries:
+            photons = _count(light, "photons", where, hi=MAX_PHOTONS)
+            bounces = _count(light, "bounces", where, default=2, hi=MAX_BOUNCES)
+            clamp = _number(light, "clamp", where, default=None, lo=0, lo_open=True)
+            with _context(where):
+                v = sources.instant_radiosity(scene, tracer, primary_lights, photons=photons,
+                                              bounces=bounces, clamp=clamp, seed=seed)
+            if len(v) == 0:
+                warnings.warn(f"{src}: {where}: instant radiosity left no VPLs (every photon escaped)",
+                              stacklevel=3)
+            vpls.append(v)
+            light_info.insert(i, dict(entry=where, type="vpl", lights=len(v)))
+        t_vpl = time.perf_counter() - t0
+        tracer.reset_stats()
+        scene = scene.with_lights(Lights.concat([primary_lights, *vpls]))
+        _log(progress, f"{src}: {sum(len(v) for v in vpls):,} VPLs traced (Embree build {t_embree:.2f} s, "
+                       f"tracing {t_vpl:.2f} s)")
+    scene.info.update(
+        file=src, seed=scene_seed, light_entries=light_info, light_counts=scene.lights.counts(),
+        time_geometry_s=t_geometry, time_lights_s=t_lights, time_embree_build_s=t_embree,
+        time_vpl_s=t_vpl, time_load_s=time.perf_counter() - t_start,
+    )
+    return scene
+
+
+def load_scene(path, overrides: dict | list[str] | None = None, *, width: int | None = None,
+               height: int | None = None, progress: bool = False) -> Scene:
+    """Load a scene file (the TOML format of this module's docstring).
+
+    **Arguments:**
+
+    - `path`: the ``.toml`` file; relative mesh / map paths inside it start at its folder.
+    - `overrides`: ``{"camera.width": 320}`` or ``["light.vpl.photons=5000", ...]``, applied to the
+      parsed file before anything is built (see the module docstring).
+    - `width`, `height`: override the camera resolution (after `overrides`).
+    - `progress`: report the stages and their times on stderr.
+
+    **Returns:** a `jaxcuts.Scene` (``scene.info`` has light counts per entry and load timings).
+
+    Every problem raises `jaxcuts.SceneError` with a one-line message naming the file and the field.
+    """
+    p = Path(path)
+    src = str(path)
+    if not p.is_file():
+        raise SceneError(f"{src}: scene file not found")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise SceneError(f"{src}: cannot read the file ({_one_line(e)})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{src}: TOML syntax error: {_one_line(e)}") from None
+    try:
+        apply_overrides(data, overrides)
+    except SceneError as e:
+        raise SceneError(f"{src}: {_one_line(e)}") from None
+    return build_scene(data, base_dir=p.parent, source=src, width=width, height=height, progress=progress)

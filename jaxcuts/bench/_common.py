@@ -1,0 +1,83 @@
+"""Shared pieces of the benchmarks: scene paths, Markdown tables, error statistics, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+PAPER_SCENES = ("temple", "conference", "hall")
+
+
+def scene_path(name: str) -> Path:
+    """A shipped scene by name (``temple``) or a path to any scene file."""
+    p = Path(name)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    cand = SCENES_DIR / f"{name}.toml"
+    if not cand.exists():
+        raise SystemExit(f"jaxcuts bench: no scene {name!r} (looked for {cand})")
+    return cand
+
+
+def parser(prog: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"jaxcuts bench {prog}", description=description)
+    p.add_argument("--scenes", nargs="+", default=list(PAPER_SCENES), help="scene names or files")
+    p.add_argument("--out", help="write the results as JSON here (Markdown goes to stdout)")
+    return p
+
+
+def markdown_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """`columns`: (key, header, format) triples; missing values print as a dash."""
+    head = "| " + " | ".join(h for _, h, _ in columns) + " |"
+    sep = "| " + " | ".join("---" for _ in columns) + " |"
+    lines = [head, sep]
+    for r in rows:
+        cells = []
+        for key, _, fmt in columns:
+            v = r.get(key)
+            cells.append("-" if v is None else format(v, fmt) if fmt else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def error_stats(approx: np.ndarray, exact: np.ndarray) -> dict:
+    """Relative luminance error per pixel over pixels with non-zero exact luminance (DESIGN.md §3)."""
+    from .._radiometry import LUMA
+
+    luma = np.asarray(LUMA)
+    ya = np.asarray(approx, np.float64) @ luma
+    ye = np.asarray(exact, np.float64) @ luma
+    keep = ye > 0
+    s = (ya[keep] - ye[keep]) / ye[keep]
+    a = np.abs(s)
+    if not len(a):
+        return dict(err_pixels=0)
+    return dict(err_mean=float(a.mean()), err_p95=float(np.percentile(a, 95)), err_max=float(a.max()),
+                err_signed_mean=float(s.mean()), err_pixels=int(len(a)))
+
+
+def sample_pixels(gbuffer, count: int, seed: int = 0) -> np.ndarray:
+    """`count` distinct hit pixels (flat indices, sorted), drawn uniformly with a seed."""
+    hit = np.flatnonzero(np.asarray(gbuffer.hit).ravel())
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(hit, size=min(count, len(hit)), replace=False))
+
+
+def write_results(path, payload: dict):
+    if not path:
+        return
+    from .._io import write_json
+
+    payload = dict(payload, machine=platform.platform(), python=platform.python_version(),
+                   date=time.strftime("%Y-%m-%d %H:%M:%S"))
+    write_json(path, payload)
+
+
+def dumps(obj) -> str:
+    return json.dumps(obj, indent=2, default=str)
