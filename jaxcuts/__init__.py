@@ -3,6 +3,8 @@
 The public API is exactly what this file re-exports (DESIGN.md §7).
 """
 
+from ._io import (read_exr as read_exr, save_result as save_result, write_exr as write_exr,
+                  write_png as write_png)
 from ._lights import (AREA as AREA, DIRECTIONAL as DIRECTIONAL, ENVIRONMENT as ENVIRONMENT,
                       OMNI as OMNI, ORIENTED as ORIENTED, VPL as VPL, Lights as Lights)
 from ._radiometry import luminance as luminance
