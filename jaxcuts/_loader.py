@@ -32,6 +32,16 @@ files but flat and typed::
     smooth = false            # interpolate area-weighted vertex normals (default: false for files)
     name = "bunny"            # optional, for messages
 
+    [[mesh]]                  # a cached real asset (``jaxcuts fetch NAME``) with its MTL materials
+    file = "asset:monastery"  # "asset:NAME" (its main file) or "asset:NAME/FILE" (jaxcuts._fetch)
+    materials = "file"        # instead of `material`: one mesh per MTL material group, mapped by
+                              # jaxcuts._assets.load_mesh_file (Kd -> Diffuse, Ks -> BlinnPhong)
+    material_map = { "PaperLantern*" = "paper", "*Floor*" = "auto" }  # optional: glob on group
+                              # names -> a [materials.NAME], "auto" or "diffuse"; first match wins
+    instances = [{ translate = [4, 0, 0] }, { translate = [8, 0, 0], rotate_deg = 90 }]
+                              # optional (any file or shape entry): one copy per transform table,
+                              # each applied after `transform`
+
     [[mesh]]                  # a shape made on the fly (jaxcuts._procedural)
     shape = "box"             # center, size (3-vector or number)
     # shape = "plane"         # center, size = [su, sv], normal (default +y), subdivisions (1)
@@ -63,8 +73,14 @@ files but flat and typed::
     count = 256
     seed = 3                  # optional; default derived from scene.seed and the entry's index
     [[light]]
+    type = "mesh"             # an emitting mesh: the triangles of material groups of a [[mesh]]
+    mesh = 0                  # the [[mesh]] entry: its index or its `name`
+    groups = "PaperLantern"   # regex on group names (default: lantern|lamp|light|emit|candle|bulb)
+    radiance = [20, 14, 6]    # count samples over all the matching triangles (every instance),
+    count = 4096              # stratified by area; two_sided, seed as for rectangles
+    [[light]]
     type = "environment"      # directions importance-sampled from a lat-long HDR map
-    file = "sky.exr"          # EXR (or .hdr), relative to this file ... or a procedural sky:
+    file = "sky.exr"          # EXR or .hdr, relative to this file, or "asset:sky_autumn" ... or:
     # sky = { sun_direction = [0.5, 0.6, 0.3], turbidity = 3.0 }   # any sky_image() argument
     count = 4096
     scale = 1.0               # radiance multiplier; rotation_deg turns the map about +y
@@ -124,9 +140,9 @@ SCENE_FIELDS = ("name", "seed", "description")
 CAMERA_FIELDS = ("eye", "target", "up", "fov_deg", "width", "height")
 MATERIAL_FIELDS = {"diffuse": ("type", "albedo"),
                    "blinnphong": ("type", "albedo", "specular", "exponent")}
-MESH_COMMON = ("material", "transform", "smooth", "name")
+MESH_COMMON = ("material", "transform", "smooth", "name", "instances")
 MESH_FIELDS = {
-    "file": ("file",) + MESH_COMMON,
+    "file": ("file", "materials", "material_map") + MESH_COMMON,
     "box": ("shape", "center", "size") + MESH_COMMON,
     "plane": ("shape", "center", "size", "normal", "subdivisions") + MESH_COMMON,
     "sphere": ("shape", "center", "radius", "segments", "rings") + MESH_COMMON,
@@ -143,6 +159,7 @@ LIGHT_FIELDS = {
     "sphere": ("type", "center", "radius", "radiance", "count", "seed"),
     "environment": ("type", "file", "sky", "count", "scale", "rotation_deg", "seed"),
     "vpl": ("type", "photons", "bounces", "clamp", "seed"),
+    "mesh": ("type", "mesh", "groups", "radiance", "count", "two_sided", "seed"),
 }
 FIELDS = dict(top=TOP_LEVEL, scene=SCENE_FIELDS, camera=CAMERA_FIELDS, materials=MATERIAL_FIELDS,
               mesh=MESH_FIELDS, transform=TRANSFORM_FIELDS, light=LIGHT_FIELDS)
@@ -450,9 +467,96 @@ def _transform(mesh: dict, where: str, v: np.ndarray, f: np.ndarray):
     return v, f
 
 
+def _resolve_file(name: str, base_dir: Path, field: str) -> Path:
+    """A file named in a scene: ``asset:NAME[/FILE]`` (the jaxcuts cache), else relative to the
+    scene file. A missing asset says ``run `jaxcuts fetch NAME```."""
+    if name.startswith("asset:"):
+        from ._fetch import asset_path
+
+        asset, _, member = name[len("asset:"):].partition("/")
+        try:
+            return asset_path(asset, member or None)
+        except SceneError as e:
+            raise _Err(f"{field}: {_one_line(e)}") from None
+    return (base_dir / name) if not Path(name).is_absolute() else Path(name)
+
+
+def _matrix(t, w: str) -> np.ndarray:
+    """The 4x4 matrix of a transform table (scale, then rotate about `axis`, then translate)."""
+    _check_fields(t, TRANSFORM_FIELDS, w)
+    scale = _vector(t, "scale", w, default=(1.0, 1.0, 1.0), allow_scalar=True)
+    if np.any(scale == 0):
+        raise _Err(f"{w}.scale: must be non-zero, got {scale.tolist()}")
+    angle = _number(t, "rotate_deg", w, default=0.0)
+    axis = _vector(t, "axis", w, default=(0.0, 1.0, 0.0), nonzero=True)
+    translate = _vector(t, "translate", w, default=(0.0, 0.0, 0.0))
+    out = np.eye(4)
+    out[:3, :3] = proc.rotation_matrix(axis, angle) @ np.diag(scale)
+    out[:3, 3] = translate
+    return out
+
+
+def _instances(mesh: dict, where: str) -> list[np.ndarray] | None:
+    if "instances" not in mesh:
+        return None
+    items = mesh["instances"]
+    if not isinstance(items, list) or not items:
+        raise _Err(f"{where}.instances: expected a non-empty array of transform tables")
+    return [_matrix(t, f"{where}.instances.{k}") for k, t in enumerate(items)]
+
+
+def _instance_copy(mesh: Mesh, matrix: np.ndarray, k: int) -> Mesh:
+    """`mesh` moved by `matrix` (normals by its inverse transpose; a mirror flips the winding)."""
+    lin = matrix[:3, :3]
+    v = mesh.vertices.astype(np.float64) @ lin.T + matrix[:3, 3]
+    f = mesh.faces[:, ::-1] if np.linalg.det(lin) < 0 else mesh.faces
+    n = None if mesh.normals is None else mesh.normals.astype(np.float64) @ np.linalg.inv(lin)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the original already warned about its degenerate faces
+        out = Mesh(v, f, material=mesh.material, normals=n, name=f"{mesh.name}#{k}")
+    out.group = getattr(mesh, "group", None)
+    return out
+
+
+def _file_materials(m: dict, where: str, base_dir: Path, materials: dict, label, smooth: bool,
+                    source: str) -> list[Mesh]:
+    """A mesh file with ``materials = "file"``: one Mesh per MTL group (jaxcuts._assets)."""
+    from ._assets import load_mesh_file
+
+    if "material" in m:
+        raise _Err(f"{where}: give either 'material' or materials = \"file\", not both")
+    _string(m, "materials", where, choices=("file",))
+    rules = {}
+    table = m.get("material_map", {})
+    if not isinstance(table, dict):
+        raise _Err(f"{where}.material_map: expected a table {{ pattern = material name }}")
+    for pattern, mat_name in table.items():
+        if not isinstance(mat_name, str):
+            raise _Err(f"{where}.material_map.{pattern}: expected a material name, got {mat_name!r}")
+        if mat_name in ("auto", "diffuse"):
+            rules[pattern] = mat_name
+        elif mat_name in materials:
+            rules[pattern] = materials[mat_name]
+        else:
+            known = ", ".join(sorted(materials)) or "none defined"
+            raise _Err(f"{where}.material_map.{pattern}: unknown material {mat_name!r} "
+                       f"(known: {known}, or 'auto', 'diffuse')")
+    path = _resolve_file(_string(m, "file", where), base_dir, f"{where}.file")
+    if not path.is_file():
+        raise _Err(f"{where}.file: mesh file not found: {path}")
+    matrix = _matrix(m["transform"], f"{where}.transform") if "transform" in m else None
+    with _context(f"{where}.file"):
+        parts = load_mesh_file(path, material_map=rules, transform=matrix, name=label or where)
+    if smooth:
+        for p in parts:
+            if p.normals is None:
+                p.normals = proc.vertex_normals(p.vertices, p.faces).astype(np.float32)
+    return parts
+
+
 def _load_mesh_file(mesh: dict, where: str, base_dir: Path):
     name = _string(mesh, "file", where)
-    path = (base_dir / name) if not Path(name).is_absolute() else Path(name)
+    path = _resolve_file(name, base_dir, f"{where}.file")
     if not path.is_file():
         raise _Err(f"{where}.file: mesh file not found: {path}")
     import trimesh
@@ -497,15 +601,18 @@ def _shape(mesh: dict, shape: str, where: str):
     raise AssertionError(shape)
 
 
-def _meshes(data: dict, materials: dict, base_dir: Path, source: str) -> list[Mesh]:
+def _meshes(data: dict, materials: dict, base_dir: Path, source: str,
+            per_entry: dict | None = None) -> list[Mesh]:
     entries = data.get("mesh")
     if entries is None:
         raise _Err("mesh: the scene has no geometry (add at least one [[mesh]] table)")
     if not isinstance(entries, list) or not entries:
         raise _Err("mesh: expected a non-empty array of tables ([[mesh]])")
     out: list[Mesh] = []
+    starts: list[int] = []
     for i, m in enumerate(entries):
         where = f"mesh.{i}"
+        starts.append(len(out))
         if not isinstance(m, dict):
             raise _Err(f"{where}: expected a table, got {type(m).__name__}")
         if ("file" in m) == ("shape" in m):
@@ -516,6 +623,9 @@ def _meshes(data: dict, materials: dict, base_dir: Path, source: str) -> list[Me
         _check_fields(m, MESH_FIELDS[shape], where)
         label = _string(m, "name", where, default=None)
         smooth = _boolean(m, "smooth", where, default=shape in ("sphere", "cylinder"))
+        if shape == "file" and "materials" in m:
+            out.extend(_file_materials(m, where, base_dir, materials, label, smooth, source))
+            continue
         if shape == "procedural":
             gen = _string(m, "generator", where, choices=tuple(proc.GENERATORS))
             params = m.get("params", {})
@@ -553,7 +663,25 @@ def _meshes(data: dict, materials: dict, base_dir: Path, source: str) -> list[Me
             name = label or f"{where} ({shape})"
         v, f = _transform(m, where, v, f)
         out.append(_make_mesh(v, f, materials[mat_name], smooth, name, source))
-    return out
+    return _instances_and_entries(entries, out, starts, per_entry)
+
+
+def _instances_and_entries(entries: list, out: list, starts: list, per_entry: dict | None) -> list:
+    """Replace each entry's meshes by their `instances` copies; record each entry's meshes in
+    `per_entry` by index and by `name` (for lights of type "mesh")."""
+    result: list[Mesh] = []
+    bounds = starts + [len(out)]
+    for i, m in enumerate(entries):
+        own = out[bounds[i]:bounds[i + 1]]
+        matrices = _instances(m, f"mesh.{i}")
+        if matrices is not None:
+            own = [_instance_copy(p, t, k) for k, t in enumerate(matrices) for p in own]
+        result.extend(own)
+        if per_entry is not None:
+            per_entry[i] = own
+            if isinstance(m.get("name"), str):
+                per_entry[m["name"]] = own
+    return result
 
 
 def _make_mesh(v, f, material, smooth: bool, name: str, source: str) -> Mesh:
@@ -593,6 +721,30 @@ def _area_emitter(light: dict, kind: str, where: str, seeds) -> list[Lights]:
     return out
 
 
+def _mesh_emitter(light: dict, where: str, per_entry: dict, seed: int) -> Lights:
+    from ._assets import LIGHT_PATTERN, find_groups, mesh_emitter
+
+    ref = light.get("mesh", _REQUIRED)
+    if ref is _REQUIRED:
+        raise _Err(f"{where}.mesh: missing required field (the index or name of a [[mesh]] entry)")
+    if isinstance(ref, bool) or not isinstance(ref, (int, str)) or ref not in per_entry:
+        names = [k for k in per_entry if isinstance(k, str)]
+        raise _Err(f"{where}.mesh: no [[mesh]] entry {ref!r} (indices 0..{sum(isinstance(k, int) for k in per_entry) - 1}"
+                   f"{', names: ' + ', '.join(names) if names else ''})")
+    pattern = _string(light, "groups", where, default=LIGHT_PATTERN)
+    with _context(f"{where}.groups"):
+        chosen = find_groups(per_entry[ref], pattern)
+    if not chosen:
+        groups = sorted({getattr(p, "group", None) or p.name for p in per_entry[ref]})
+        shown = ", ".join(groups[:8]) + (", ..." if len(groups) > 8 else "")
+        raise _Err(f"{where}.groups: {pattern!r} matches no group of mesh {ref!r} (groups: {shown})")
+    count = _count(light, "count", where)
+    radiance = _rgb_field(light, "radiance", where)
+    two_sided = _boolean(light, "two_sided", where, default=False)
+    with _context(where):
+        return mesh_emitter(chosen, radiance, count, seed=seed, two_sided=two_sided)
+
+
 def _environment(light: dict, where: str, base_dir: Path, seed: int) -> Lights:
     from . import _sources as src
 
@@ -603,7 +755,7 @@ def _environment(light: dict, where: str, base_dir: Path, seed: int) -> Lights:
     rotation = _number(light, "rotation_deg", where, default=0.0)
     if "file" in light:
         name = _string(light, "file", where)
-        path = (base_dir / name) if not Path(name).is_absolute() else Path(name)
+        path = _resolve_file(name, base_dir, f"{where}.file")
         if not path.is_file():
             raise _Err(f"{where}.file: environment map not found: {path}")
         with _context(f"{where}.file"):
@@ -699,7 +851,8 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
         materials[mname] = _material(table, f"materials.{mname}", gen_defaults.get(mname))
     # [[mesh]]
     t0 = time.perf_counter()
-    meshes = _meshes(data, materials, base_dir, src)
+    per_entry: dict = {}
+    meshes = _meshes(data, materials, base_dir, src, per_entry)
     t_geometry = time.perf_counter() - t0
     n_tri = sum(len(m.faces) for m in meshes)
     _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
@@ -729,6 +882,8 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
             continue
         if kind in ("omni", "oriented", "directional"):
             lights = [_explicit(light, kind, where)]
+        elif kind == "mesh":
+            lights = [_mesh_emitter(light, where, per_entry, seeds(0))]
         elif kind in ("rectangle", "cylinder", "sphere"):
             lights = _area_emitter(light, kind, where, seeds)
         else:
