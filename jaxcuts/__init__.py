@@ -1,22 +1,71 @@
 """jaxcuts: Lightcuts and its spatially clustered cut search, in JAX with Embree visibility.
 
-The public API is exactly what this file re-exports (DESIGN.md §7).
+The public API is exactly the table `_EXPORTS` below (DESIGN.md §7). Names are imported on first
+use (PEP 562), so `import jaxcuts` and `jaxcuts --help` do not pay for JAX and Embree up front and
+a Ctrl-C during start-up is handled by the CLI; type checkers and IDEs see the real imports.
 """
 
-from ._io import (read_exr as read_exr, save_result as save_result, write_exr as write_exr,
-                  write_png as write_png)
-from ._lights import (AREA as AREA, DIRECTIONAL as DIRECTIONAL, ENVIRONMENT as ENVIRONMENT,
-                      OMNI as OMNI, ORIENTED as ORIENTED, VPL as VPL, Lights as Lights)
-from ._radiometry import luminance as luminance
-from ._render import (GBuffer as GBuffer, RenderResult as RenderResult, ShadingPoints as ShadingPoints,
-                      render as render)
-from ._sources import (cylinder_emitter as cylinder_emitter, environment_lights as environment_lights,
-                       instant_radiosity as instant_radiosity, read_environment as read_environment,
-                       rectangle_emitter as rectangle_emitter, sky_image as sky_image,
-                       sphere_emitter as sphere_emitter)
-from ._tree import LightTree as LightTree, build_tree as build_tree, tree_for as tree_for, tree_stats as tree_stats
-from ._loader import load_scene as load_scene
-from ._scene import (BlinnPhong as BlinnPhong, Camera as Camera, Diffuse as Diffuse, Mesh as Mesh,
-                     Scene as Scene, SceneError as SceneError)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    # scenes
+    "Scene": "_scene", "Mesh": "_scene", "Camera": "_scene", "Diffuse": "_scene", "BlinnPhong": "_scene",
+    "SceneError": "_scene", "load_scene": "_loader",
+    # lights
+    "Lights": "_lights", "OMNI": "_lights", "ORIENTED": "_lights", "DIRECTIONAL": "_lights",
+    "AREA": "_lights", "ENVIRONMENT": "_lights", "VPL": "_lights",
+    "rectangle_emitter": "_sources", "cylinder_emitter": "_sources", "sphere_emitter": "_sources",
+    "environment_lights": "_sources", "sky_image": "_sources", "read_environment": "_sources",
+    "instant_radiosity": "_sources",
+    "LightTree": "_tree", "build_tree": "_tree", "tree_for": "_tree", "tree_stats": "_tree",
+    # rendering
+    "render": "_render", "RenderResult": "_render", "GBuffer": "_render", "ShadingPoints": "_render",
+    "CutSet": "_render", "luminance": "_radiometry",
+    "shading_function": "_shading", "fit_intensities": "_shading",
+    "tune": "_tune", "TuneResult": "_tune",
+    "run_sweep": "_batch", "load_sweep": "_batch", "report": "_report",
+    # files and assets
+    "read_exr": "_io", "write_exr": "_io", "write_png": "_io", "save_result": "_io",
+    "read_hdr": "_hdr", "write_hdr": "_hdr",
+    "fetch": "_fetch", "list_assets": "_fetch", "asset_path": "_fetch", "FetchError": "_fetch",
+    "load_mesh_file": "_assets",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jaxcuts' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ._assets import load_mesh_file
+    from ._batch import load_sweep, run_sweep
+    from ._fetch import FetchError, asset_path, fetch, list_assets
+    from ._hdr import read_hdr, write_hdr
+    from ._io import read_exr, save_result, write_exr, write_png
+    from ._lights import AREA, DIRECTIONAL, ENVIRONMENT, OMNI, ORIENTED, VPL, Lights
+    from ._loader import load_scene
+    from ._radiometry import luminance
+    from ._render import CutSet, GBuffer, RenderResult, ShadingPoints, render
+    from ._report import report
+    from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene, SceneError
+    from ._shading import fit_intensities, shading_function
+    from ._sources import (cylinder_emitter, environment_lights, instant_radiosity, read_environment,
+                           rectangle_emitter, sky_image, sphere_emitter)
+    from ._tree import LightTree, build_tree, tree_for, tree_stats
+    from ._tune import TuneResult, tune

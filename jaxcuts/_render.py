@@ -306,4 +306,3 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
             stats.setdefault(f"param_{k}", v)
     return RenderResult(image=image, gbuffer=gb, stats=stats, maps=maps, method=method,
                         options=dict(opts, spp=spp), pixels=subset, cuts=out.cuts)
-_check_options = check_options  # old private name (kept until _batch.py moves over)

@@ -150,10 +150,9 @@ def _register_extra():
 
 
 def main(argv=None) -> int:
-    _register_extra()
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        _register_extra()
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except SceneError as e:
         print(f"jaxcuts: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
