@@ -1,0 +1,999 @@
+"""Lightcuts: the vectorized cut search (JAX passes + Embree batches) and the max-heap reference.
+
+A *cut* of the light tree at a shading point `x` is a set of nodes covering every light once; its
+estimate is ``sum_C f G V I_C`` at each node's representative and each node has the error bound
+``E_C = M_upper G_upper I_C`` of `jaxcuts._bounds` (leaves: 0). Refinement starts from the roots
+(or from a given *initial frontier*) and replaces nodes by their children until every bound is at
+most ``threshold = error_ratio * Y(estimate)`` or the cut holds `max_cut` nodes (Walter et al.,
+"Lightcuts", SIGGRAPH 2005, §4; DESIGN.md §3).
+
+**The vectorized search** (`search`) keeps, for a *pool* of ``B`` shading points, a frontier of
+``C`` slots: node id (-1 empty), the node's error bound (luminance), its estimate (RGB) and the
+visibility of its representative. Slots ``0..count-1`` are filled; a split writes one child in the
+parent's slot and the other at ``count``, so the frontier never has holes. One *pass*:
+
+1. `_select` (jit, ``(B, C)``): each point's threshold ``error_ratio * Y(running total)``; the
+   slots to split are those whose bound exceeds ``max(threshold, split_fraction * largest bound)``
+   -- the nodes the heap would split next, in its order, unless its threshold rose above them
+   first; with the default fraction 0.5 the cuts stay within 1 % of the heap's (tests: 3 %). If
+   they would take the cut past `max_cut`, the fraction is raised towards 1 (the largest first) and
+   the excess trimmed, so `max_cut` is exact.
+2. The host compacts the mask (``np.flatnonzero``: an order of magnitude cheaper than
+   ``jnp.nonzero`` on XLA:CPU), finds the children; the child holding the parent's representative
+   keeps its cached visibility, and the other children's shadow rays go to Embree as **one numpy
+   batch** per pass (`visibility_fn`).
+3. `_apply` (jit, a few static sizes): evaluates only the ``2 S`` children (bound and estimate, on
+   flat 1-D components so XLA fuses them; diffuse points take a kernel without the glossy lobe) and
+   the host scatters them into its frontier arrays.
+
+Points whose frontier has converged (or reached `max_cut`) leave the pool and queued points take
+their rows; points that would overflow the capacity move, with their frontier, to the pool of the
+next capacity level (``C = 64, 256, ...`` up to `max_cut`); the last few points of a level continue
+in a pool 16 times smaller. All shapes are static and bucketed (pool rows, capacity, pair counts,
+node count in powers of two), so a second render compiles nothing, and the work follows the nodes
+evaluated plus an ``O(B C)`` selection per pass (a few operations per slot).
+
+*Where the state lives*: the frontiers are numpy arrays on the host (the JAX device here is the
+same CPU); the device holds the tree (`TreeArrays`) and the pool's point attributes (`Pool`), the
+kernels take the bounds and return the children's values. (A frontier held in donated device
+buffers was slower: XLA:CPU copies a buffer that is both gathered from and scattered into, and its
+scatters into large buffers are slow.)
+
+*Memory*: a pool holds ``B * C = 2^20`` frontier slots (`POOL_SLOTS`), 21 bytes each (about 22 MB)
+plus the selection's temporaries (about as much), whatever the capacity (``B = 16384`` points at
+``C = 64``, ``1024`` at ``C = 1024``); shading points are processed in chunks of ``2^22 / k``
+points (`k`: width of the initial frontier, padded to a power of two) so that the initial frontiers
+stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
+
+**The reference** (`heap_cut`) is Walter's sequential max-heap algorithm, one point at a time,
+with the same bound and estimate functions (called on single nodes), for tests.
+
+`render_lightcuts` is the method ``"lightcuts"`` of `jaxcuts.render`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import heapq
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._bounds import NodeData, PointData, error_bound_components, node_error_bound
+from ._lights import DIRECTIONAL, ORIENTED
+from ._radiometry import contribution, luminance
+
+POOL_SLOTS = 1 << 20
+CHUNK_SLOTS = 1 << 22
+FIRST_CAPACITY = 64
+CAPACITY_GROWTH = 4
+SPLIT_FRACTION = 0.5
+_MIN_PAIRS = 256
+PAIR_CALL = 1 << 14
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+# --------------------------------------------------------------------------------------------
+# Static-shape helpers
+# --------------------------------------------------------------------------------------------
+
+def _pow2(n: int, lo: int = 1) -> int:
+    return max(lo, 1 << max(0, int(n) - 1).bit_length())
+
+
+def _bucket16(n: int, lo: int, hi: int) -> int:
+    """Smallest ``lo * 16^j >= n``, capped at `hi` (few shapes for rarely called kernels)."""
+    b = lo
+    while b < n and b < hi:
+        b *= 16
+    return min(b, hi)
+
+
+def _pow2_floor(n: int) -> int:
+    return 1 << (max(1, int(n)).bit_length() - 1)
+
+
+def _bucket4(n: int, lo: int, hi: int) -> int:
+    """Smallest ``lo * 4^j >= n``, capped at `hi`."""
+    b = lo
+    while b < n and b < hi:
+        b *= 4
+    return min(b, hi)
+
+
+class TreeArrays(NamedTuple):
+    """The light tree on the JAX side, padded to a power-of-two node count (padding: black leaves).
+
+    `lpos`, `lnormal`: position and normal of each node's representative light. `packed`
+    ``(M, 24)`` float32 holds, per node, everything a bound and an estimate read (columns
+    `PACK_*`), so that a kernel gathers one contiguous row per node instead of eleven arrays.
+    """
+
+    kind: jnp.ndarray
+    bbox_min: jnp.ndarray
+    bbox_max: jnp.ndarray
+    cone_axis: jnp.ndarray
+    cone_cos: jnp.ndarray
+    intensity: jnp.ndarray
+    rep: jnp.ndarray
+    left: jnp.ndarray
+    right: jnp.ndarray
+    lpos: jnp.ndarray
+    lnormal: jnp.ndarray
+    packed: jnp.ndarray
+
+
+# Columns of `TreeArrays.packed`.
+PACK_BMIN, PACK_BMAX, PACK_AXIS, PACK_COS, PACK_I, PACK_LPOS, PACK_LNRM, PACK_KIND, PACK_LEAF = (
+    0, 3, 6, 9, 10, 13, 16, 19, 20)
+PACK_WIDTH = 24
+
+
+def tree_arrays(tree, lights) -> TreeArrays:
+    """`TreeArrays` of a `LightTree` and its `Lights` (cached on the tree object)."""
+    cached = getattr(tree, "_jax_arrays", None)
+    if cached is not None and cached[0] is lights:
+        return cached[1]
+    m = int(tree.kind.shape[0])
+    size = _pow2(m, 256)
+
+    def pad(a, value=0, dtype=None):
+        a = np.asarray(a, dtype)
+        out = np.full((size,) + a.shape[1:], value, a.dtype)
+        out[:m] = a
+        return out
+
+    rep = np.asarray(tree.rep, np.int32)
+    cols = dict(
+        kind=pad(tree.kind, 0, np.int32), bbox_min=pad(tree.bbox_min, 0, np.float32),
+        bbox_max=pad(tree.bbox_max, 0, np.float32), cone_axis=pad(tree.cone_axis, 0, np.float32),
+        cone_cos=pad(tree.cone_cos, 1, np.float32), intensity=pad(tree.intensity, 0, np.float32),
+        rep=pad(rep, 0, np.int32), left=pad(tree.left, -1, np.int32),
+        right=pad(tree.right, -1, np.int32),
+        lpos=pad(np.asarray(lights.position, np.float32)[rep]),
+        lnormal=pad(np.asarray(lights.normal, np.float32)[rep]))
+    packed = np.zeros((size, PACK_WIDTH), np.float32)
+    for col, key in ((PACK_BMIN, "bbox_min"), (PACK_BMAX, "bbox_max"), (PACK_AXIS, "cone_axis"),
+                     (PACK_I, "intensity"), (PACK_LPOS, "lpos"), (PACK_LNRM, "lnormal")):
+        packed[:, col:col + 3] = cols[key]
+    packed[:, PACK_COS] = cols["cone_cos"]
+    packed[:, PACK_KIND] = cols["kind"]
+    packed[:, PACK_LEAF] = cols["left"] < 0
+    arrays = TreeArrays(**{k: jnp.asarray(v) for k, v in cols.items()}, packed=jnp.asarray(packed))
+    try:
+        object.__setattr__(tree, "_jax_arrays", (lights, arrays))
+    except (AttributeError, TypeError):  # pragma: no cover - a tree type without a __dict__
+        pass
+    return arrays
+
+
+def evaluate_nodes(tree: TreeArrays, node, pt: PointData, visible, bound_fn=None):
+    """Error bound (luminance) and estimate (RGB) of nodes at points (JAX, broadcasting).
+
+    The estimate is `jaxcuts._radiometry.contribution` of the node's representative with the
+    node's summed intensity ``I_C`` and visibility `visible`; the bound is ``bound_fn(pt, node)``
+    (default `jaxcuts._bounds.node_error_bound`), 0 at the leaves and for `node < 0` (empty).
+    """
+    bound_fn = node_error_bound if bound_fn is None else bound_fn
+    row = tree.packed[jnp.maximum(node, 0)]
+
+    def col(c, k=3):
+        return row[..., c:c + k] if k > 1 else row[..., c]
+
+    kind = col(PACK_KIND, 1).astype(jnp.int32)
+    nd = NodeData(kind, col(PACK_BMIN), col(PACK_BMAX), col(PACK_AXIS), col(PACK_COS, 1),
+                  col(PACK_I))
+    empty = node < 0
+    bound = bound_fn(pt, nd)
+    bound = jnp.where(empty | (col(PACK_LEAF, 1) > 0), 0.0, bound)
+    est = contribution(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, kind, col(PACK_LPOS),
+                       col(PACK_LNRM), nd.intensity, jnp.asarray(visible, jnp.float32))
+    est = jnp.where(empty[..., None], 0.0, est)
+    return bound, est
+
+
+def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, intensity,
+                         visible, *, glossy: bool = True):
+    """`jaxcuts._radiometry.contribution` written on component tuples (same operations, same
+    order), for the flat kernels of the search; returns the three channels.
+
+    ``glossy=False`` (every material has zero specular) drops the lobe, which is then exactly 0.
+    Tests check that it agrees with `contribution` to float32 rounding.
+    """
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    to = tuple(lpos[k] - x[k] for k in range(3))
+    d2 = dot(to, to)
+    inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(jnp.maximum(d2, 1e-30)), 0.0)
+    directional = kind == DIRECTIONAL
+    wi = tuple(jnp.where(directional, lnormal[k], to[k] * inv_d) for k in range(3))
+    inv_d2 = jnp.where(d2 > 0, 1.0 / jnp.maximum(d2, 1e-30), 0.0)
+    emit = jnp.where(kind == ORIENTED, jnp.maximum(-dot(lnormal, wi), 0.0), 1.0)
+    g = jnp.where(directional, 1.0, emit * inv_d2)
+    cos = jnp.maximum(dot(n, wi), 0.0)
+    factor = cos * g * visible
+    if glossy:
+        h = tuple(wi[k] + wo[k] for k in range(3))
+        hn = jnp.maximum(jnp.sqrt(dot(h, h)), 1e-20)
+        h = tuple(h[k] / hn for k in range(3))
+        cos_h = jnp.maximum(dot(n, h), 0.0)
+        lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(jnp.maximum(cos_h, 1e-30))),
+                         jnp.where(exponent == 0, 1.0, 0.0))
+        lobe = (exponent + 8.0) / (8.0 * jnp.pi) * lobe
+        # materialise the shared terms once: the three channels would each recompute them
+        factor, lobe = jax.lax.optimization_barrier((factor, lobe))
+        return tuple((albedo[k] / jnp.pi + specular[k] * lobe) * factor * intensity[k]
+                     for k in range(3))
+    factor = jax.lax.optimization_barrier(factor)
+    return tuple((albedo[k] / jnp.pi) * factor * intensity[k] for k in range(3))
+
+
+def _evaluate_flat(tree: TreeArrays, node, point, extra, visible, bound_fn, glossy: bool,
+                   oriented: bool):
+    """`evaluate_nodes` for flat pairs: `node` (K,), packed `point` rows (K, 16), `extra` (K, ...),
+    `visible` (K,). The default bound and the estimate run on 1-D components (one contiguous row
+    per component: see `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the
+    usual `PointData` / `NodeData` arrays.
+
+    **Returns:** bound (K,), estimate (K, 3).
+    """
+    rows = tree.packed[jnp.maximum(node, 0)]
+    cols, pcols = jax.lax.optimization_barrier((rows.T, point.T))
+    vec = lambda c: (cols[c], cols[c + 1], cols[c + 2])  # noqa: E731
+    pvec = lambda c: (pcols[c], pcols[c + 1], pcols[c + 2])  # noqa: E731
+    kind = cols[PACK_KIND].astype(jnp.int32)
+    x, n, wo, albedo, specular, exponent = (pvec(0), pvec(3), pvec(6), pvec(9), pvec(12),
+                                            pcols[15])
+    if bound_fn is None:
+        bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec(PACK_BMIN),
+                                       vec(PACK_BMAX), vec(PACK_AXIS), cols[PACK_COS], vec(PACK_I),
+                                       glossy=glossy, oriented=oriented)
+    else:
+        nd = NodeData(kind, rows[:, PACK_BMIN:PACK_BMIN + 3], rows[:, PACK_BMAX:PACK_BMAX + 3],
+                      rows[:, PACK_AXIS:PACK_AXIS + 3], rows[:, PACK_COS], rows[:, PACK_I:PACK_I + 3])
+        bound = bound_fn(_unpack_points(point, extra), nd)
+    empty = node < 0
+    bound = jnp.where(empty | (cols[PACK_LEAF] > 0), 0.0, bound)
+    est = _estimate_components(x, n, wo, albedo, specular, exponent, kind, vec(PACK_LPOS),
+                               vec(PACK_LNRM), vec(PACK_I), jnp.asarray(visible, jnp.float32),
+                               glossy=glossy)
+    est = jnp.stack([jnp.where(empty, 0.0, c) for c in est], axis=-1)
+    return bound, est
+
+
+# --------------------------------------------------------------------------------------------
+# The pool (device side) and its jitted passes
+# --------------------------------------------------------------------------------------------
+
+class Pool(NamedTuple):
+    """Device state of the pools: per-row point attributes, written once per admitted point.
+
+    The frontiers themselves (node ids, bounds, estimates, visibilities, running totals, counters)
+    live on the host (`_Rows`), which does the compaction; each pass hands the bounds to `_select`
+    and gets the children's bounds and estimates back from `_apply`. (Keeping a frontier array in
+    the donated device state costs more in XLA:CPU's scatters than the per-pass copy of the bounds.)
+    """
+
+    point: jnp.ndarray  # (ROWS, 16) float32: x, n, wo, albedo, specular, exponent (`_pack_points`)
+    extra: jnp.ndarray  # (ROWS, ...) caller's per-point data for `bound_fn`
+
+
+def _pack_points(x, n, wo, albedo, specular, exponent):
+    """Point attributes as rows of 16 floats (one gather per point in the kernels)."""
+    return np.concatenate([x, n, wo, albedo, specular, np.asarray(exponent)[:, None]],
+                          axis=1).astype(np.float32)
+
+
+def _unpack_points(p, extra) -> PointData:
+    return PointData(p[..., 0:3], p[..., 3:6], p[..., 6:9], p[..., 9:12], p[..., 12:15], p[..., 15],
+                     extra)
+
+
+def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
+    return Pool(point=jnp.zeros((rows, 16), jnp.float32),
+                extra=jnp.zeros((rows,) + tuple(extra_shape), extra_dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("rows", "cap", "max_cut", "split_fraction"))
+def _select(bound, total, count, error_ratio, *, rows: int, cap: int, max_cut: int,
+            split_fraction: float):
+    """One pass, part 1: the slots to split (mask ``(rows, cap)``) and whether each row has a node
+    over its threshold, from the frontiers' bounds ``(rows, cap)``, totals and sizes.
+
+    A slot is split when its bound exceeds ``threshold = error_ratio * Y(total)`` and
+    ``split_fraction`` times the row's largest bound. When that would take the cut past `max_cut`,
+    the fraction is raised (0.75, 0.9, 0.97, 1) until it fits: the largest bounds go first, as in
+    the heap (the host trims any remaining excess).
+    """
+    bnd = bound
+    slot = jnp.arange(cap, dtype=jnp.int32)[None, :]
+    valid = slot < count[:, None]
+    bnd = jnp.where(valid, bnd, 0.0)
+    threshold = error_ratio * luminance(total)
+    maxb = jnp.max(bnd, axis=1)
+    cand = valid & (bnd > threshold[:, None])
+    any_cand = (count > 0) & (maxb > threshold)
+    budget = max_cut - count
+    sel = cand & (bnd >= (split_fraction * maxb)[:, None])
+    nsel = jnp.sum(sel, axis=1, dtype=jnp.int32)
+
+    def ladder(sel, nsel):
+        for frac in (0.75, 0.9, 0.97, 1.0):
+            if frac <= split_fraction:
+                continue
+            over = nsel > budget
+            tighter = cand & (bnd >= (frac * maxb)[:, None])
+            sel = jnp.where(over[:, None], tighter, sel)
+            nsel = jnp.where(over, jnp.sum(tighter, axis=1, dtype=jnp.int32), nsel)
+        return sel
+
+    sel = jax.lax.cond(jnp.any(nsel > budget), ladder, lambda sel, nsel: sel, sel, nsel)
+    return sel, any_cand
+
+
+@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
+def _apply(pool: Pool, tree: TreeArrays, row, children, vis, *, bound_fn, glossy: bool,
+           oriented: bool):
+    """One pass, part 2: bounds ``(size, 2)`` and estimates ``(size, 2, 3)`` of the children
+    ``(size, 2)`` of the splits at pool rows `row`, with visibilities `vis` ``(size, 2)``."""
+    size = row.shape[0]
+    point = jnp.repeat(pool.point[row], 2, axis=0)
+    extra = jnp.repeat(pool.extra[row], 2, axis=0)
+    bnd, est = _evaluate_flat(tree, children.reshape(-1), point, extra, vis.reshape(-1), bound_fn,
+                              glossy, oriented)
+    return bnd.reshape(size, 2), est.reshape(size, 2, 3)
+
+
+@functools.partial(jax.jit, donate_argnums=(0,))
+def _admit(pool: Pool, row, point, extra):
+    """Write the attributes of admitted points into pool rows `row` (out of range: padding)."""
+    d = dict(mode="drop")
+    return Pool(point=pool.point.at[row].set(point, **d), extra=pool.extra.at[row].set(extra, **d))
+
+
+@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
+def _evaluate_frontier(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
+                       oriented: bool):
+    """Bounds ``(P, K)`` and estimates ``(P, K, 3)`` of initial frontiers `node` ``(P, K)`` at
+    packed points ``(P, 16)``."""
+    p, k = node.shape
+    bnd, est = _evaluate_flat(tree, node.reshape(-1), jnp.repeat(point, k, axis=0),
+                              jnp.repeat(extra, k, axis=0), vis.reshape(-1), bound_fn, glossy,
+                              oriented)
+    return bnd.reshape(p, k), est.reshape(p, k, 3)
+
+
+# --------------------------------------------------------------------------------------------
+# The host side of the search
+# --------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class CutResult:
+    """Per-point results of a cut search (numpy), and its statistics.
+
+    - `radiance` (n, 3) float32: the cut's estimate (sum of its nodes' estimates).
+    - `cut_size`, `search_steps` (node evaluations: the initial frontier's nodes plus two per
+      split), `shadow_rays` (n,) int32.
+    - `error_bound` (n,) float32: sum of the cut nodes' error bounds (luminance), a certified upper
+      bound of ``|Y(radiance) - Y(exact)|`` when visibility was traced and `bound_fn` is the default.
+    - `cut` (n, w) int32 node ids padded with -1 (``return_cut=True``), else None.
+    - `stats`: ``time_search_s`` (JAX kernels: selection, evaluation of bounds and estimates),
+      ``time_visibility_s`` (`visibility_fn`), ``time_shading_s`` (summing the cut estimates into
+      radiance: the estimates themselves are computed with the bounds, in the same kernels),
+      ``time_overhead_s`` (host bookkeeping: compaction, mirrors, queues), ``compile_s`` (calls
+      that compiled), ``passes``, ``shadow_rays``, ``points``, ``capacities``.
+    """
+
+    radiance: np.ndarray
+    cut_size: np.ndarray
+    search_steps: np.ndarray
+    shadow_rays: np.ndarray
+    error_bound: np.ndarray
+    cut: np.ndarray | None
+    stats: dict
+
+
+class _Clock:
+    """Accumulates wall time per stage, attributing calls that compiled to ``compile_s``."""
+
+    def __init__(self):
+        self.t = dict(search=0.0, visibility=0.0, shading=0.0, compile=0.0)
+
+    def jax(self, fn, *args, **kwargs):
+        before = fn._cache_size()
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args, **kwargs))
+        dt = time.perf_counter() - t0
+        self.t["compile" if fn._cache_size() != before else "search"] += dt
+        return out
+
+
+def _capacities(k0: int, max_cut: int) -> list[int]:
+    top = max(max_cut, k0)
+    c = max(FIRST_CAPACITY, _pow2(2 * k0))
+    caps = []
+    while c < top:
+        caps.append(c)
+        c *= CAPACITY_GROWTH
+    caps.append(top)
+    return caps
+
+
+def _pad_rows(a, size, value=0):
+    a = np.asarray(a)
+    if len(a) == size:
+        return a
+    out = np.full((size,) + a.shape[1:], value, a.dtype)
+    out[:len(a)] = a
+    return out
+
+
+def _segment_sum(seg, values, n):
+    """``out[i] = sum(values[seg == i])`` (float64; rows of `values` may be vectors)."""
+    values = np.asarray(values, np.float64)
+    if values.ndim == 1:
+        return np.bincount(seg, values, minlength=n)
+    return np.stack([np.bincount(seg, values[:, k], minlength=n) for k in range(values.shape[1])],
+                    axis=1)
+
+
+@dataclasses.dataclass
+class _Batch:
+    """Points waiting for a pool: frontier rows of width `w` (node ids, bounds, estimates,
+    visibilities) and counters (numpy)."""
+
+    pid: np.ndarray  # (k,) point index
+    node: np.ndarray  # (k, w) int32, -1 empty
+    bound: np.ndarray  # (k, w) float32
+    est: np.ndarray  # (k, w, 3) float32
+    vis: np.ndarray  # (k, w) bool
+    count: np.ndarray  # (k,) int32
+    steps: np.ndarray
+    rays: np.ndarray
+
+    @staticmethod
+    def concat(parts: list["_Batch"]) -> "_Batch | None":
+        parts = [p for p in parts if len(p.pid)]
+        if not parts:
+            return None
+        w = max(p.node.shape[1] for p in parts)
+
+        def widen(a, value):
+            if a.shape[1] == w:
+                return a
+            out = np.full((a.shape[0], w) + a.shape[2:], value, a.dtype)
+            out[:, :a.shape[1]] = a
+            return out
+
+        fields = dict(node=-1, bound=0, est=0, vis=False)
+        cat = {f: np.concatenate([widen(getattr(p, f), v) for p in parts]) for f, v in fields.items()}
+        return _Batch(np.concatenate([p.pid for p in parts]), cat["node"], cat["bound"], cat["est"],
+                      cat["vis"], *(np.concatenate([getattr(p, f) for p in parts])
+                                    for f in ("count", "steps", "rays")))
+
+
+class _Search:
+    """The state shared by the levels of one `search` call: inputs, device pool, outputs, clock."""
+
+    def __init__(self, tree, tarr, materials, pts, extra, vis_fn, clock, error_ratio, max_cut,
+                 split_fraction, bound_fn, use_visibility, return_cut, bar):
+        self.tarr = tarr
+        self.left = np.asarray(tree.left, np.int32)
+        self.right = np.asarray(tree.right, np.int32)
+        self.rep = np.asarray(tree.rep, np.int32)
+        self.point = _pack_points(*pts)
+        self.pos, self.nrm = pts[0], pts[1]
+        self.extra = extra
+        self.vis_fn = vis_fn
+        self.clock = clock
+        self.error_ratio = jnp.float32(error_ratio)
+        self.max_cut = int(max_cut)
+        self.split_fraction = float(split_fraction)
+        self.bound_fn = bound_fn
+        # Static specialisations of the kernels (exact: the dropped terms are zero).
+        self.point_glossy = np.any(pts[4] > 0, axis=1)
+        self.glossy = bool(self.point_glossy.any())
+        self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
+        self.use_visibility = bool(use_visibility)
+        self.return_cut = return_cut
+        self.bar = bar
+        self.pool: Pool | None = None
+        n = len(self.pos)
+        self.radiance = np.zeros((n, 3), np.float32)
+        self.cut_size = np.zeros(n, np.int32)
+        self.steps = np.zeros(n, np.int32)
+        self.rays = np.zeros(n, np.int32)
+        self.error_bound = np.zeros(n, np.float32)
+        self.cuts: dict[int, np.ndarray] = {}
+        self.passes = 0
+
+    def visible(self, pid, light):
+        t0 = time.perf_counter()
+        v = np.asarray(self.vis_fn(self.pos[pid], self.nrm[pid], light), bool)
+        self.clock.t["visibility"] += time.perf_counter() - t0
+        return v
+
+    def ensure_pool(self, rows: int):
+        if self.pool is None or self.pool.point.shape[0] < rows:
+            self.pool = _empty_pool(rows, self.extra.shape[1:], self.extra.dtype)
+
+
+class _Rows:
+    """Host mirror of a pool of `rows` points with frontiers of capacity `cap`.
+
+    Frontier arrays are ``(rows, cap)``; the per-pair updates go through their flat views (flat
+    fancy indexing is several times faster in numpy than 2-D).
+    """
+
+    def __init__(self, rows: int, cap: int):
+        self.rows, self.cap = rows, cap
+        self.pid = np.full(rows, -1, np.int64)
+        self.node = np.full((rows, cap), -1, np.int32)
+        self.bound = np.zeros((rows, cap), np.float32)
+        self.est = np.zeros((rows, cap, 3), np.float32)
+        self.vis = np.zeros((rows, cap), bool)
+        self.node_f = self.node.reshape(-1)
+        self.bound_f = self.bound.reshape(-1)
+        self.est_f = self.est.reshape(-1, 3)
+        self.vis_f = self.vis.reshape(-1)
+        self.total = np.zeros((rows, 3), np.float64)
+        self.count = np.zeros(rows, np.int32)
+        self.steps = np.zeros(rows, np.int32)
+        self.rays = np.zeros(rows, np.int32)
+
+    def _valid(self, r, w):
+        return np.arange(w)[None, :] < self.count[r][:, None]
+
+    def take(self, r: np.ndarray) -> _Batch:
+        """The frontiers of rows `r` as a `_Batch` (to move them to another pool)."""
+        w = int(self.count[r].max())
+        valid = self._valid(r, w)
+        return _Batch(self.pid[r].copy(), np.where(valid, self.node[r, :w], -1),
+                      np.where(valid, self.bound[r, :w], 0),
+                      np.where(valid[..., None], self.est[r, :w], 0), self.vis[r, :w] & valid,
+                      self.count[r].copy(), self.steps[r].copy(), self.rays[r].copy())
+
+    def finish(self, s: _Search, r: np.ndarray):
+        """Write the results of the converged rows `r` into the outputs."""
+        t0 = time.perf_counter()
+        w = int(self.count[r].max())
+        valid = self._valid(r, w)
+        p = self.pid[r]
+        est = np.where(valid[..., None], self.est[r, :w], 0).astype(np.float64)
+        s.radiance[p] = est.sum(axis=1)
+        s.error_bound[p] = np.where(valid, self.bound[r, :w], 0).astype(np.float64).sum(axis=1)
+        s.cut_size[p] = self.count[r]
+        s.steps[p] = self.steps[r]
+        s.rays[p] = self.rays[r]
+        if s.return_cut:
+            for i, pp in enumerate(p):
+                s.cuts[int(pp)] = self.node[r[i], :self.count[r[i]]].copy()
+        if s.bar is not None:
+            s.bar.update(len(r))
+        s.clock.t["shading"] += time.perf_counter() - t0
+
+    def release(self, r: np.ndarray):
+        self.pid[r] = -1
+        self.count[r] = 0
+
+
+def _pair_chunks(m: int):
+    """Split `m` pairs into kernel calls of a few static sizes: `PAIR_CALL` pairs at most, a
+    remainder of up to 4 calls of `PAIR_CALL / 8`, or one call of `_MIN_PAIRS` (few compiled
+    variants, padding waste below `PAIR_CALL / 8` per call group). Yields ``(start, stop, size)``."""
+    big, mid = PAIR_CALL, PAIR_CALL // 8
+    a = 0
+    while m - a >= big or (m - a > 4 * mid):
+        yield a, min(m, a + big), big
+        a += big
+    while a < m:
+        size = _MIN_PAIRS if m - a <= _MIN_PAIRS else mid
+        yield a, min(m, a + size), size
+        a += size
+
+
+def _level(s: _Search, q: _Batch, cap: int, last: bool) -> _Batch | None:
+    """Run the pools of capacity `cap` over the queued points `q` (a smaller pool takes over the
+    last few points). **Returns:** the points that outgrew `cap`, or None."""
+    overflow: list[_Batch] = []
+    rows = min(_pow2_floor(max(16, POOL_SLOTS // cap)), _pow2(len(q.pid), 16))
+    s.ensure_pool(POOL_SLOTS // FIRST_CAPACITY)
+    while q is not None:
+        q = _run_pool(s, q, _Rows(rows, cap), overflow, last)
+        rows = max(16, rows // 16)
+    return _Batch.concat(overflow)
+
+
+def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) -> int:
+    """Move queued points ``q[head:head+k]`` into the free rows; returns `k`."""
+    k = min(len(free), len(q.pid) - head)
+    r = free[:k]
+    sl = slice(head, head + k)
+    w = q.node.shape[1]
+    ids = q.pid[sl]
+    h.node[r] = -1
+    h.node[r, :w] = q.node[sl]
+    h.bound[r, :w] = q.bound[sl]
+    h.est[r, :w] = q.est[sl]
+    h.vis[r, :w] = q.vis[sl]
+    h.total[r] = q.est[sl].astype(np.float64).sum(axis=1)
+    h.count[r], h.steps[r], h.rays[r] = q.count[sl], q.steps[sl], q.rays[sl]
+    h.pid[r] = ids
+    oob = s.pool.point.shape[0]
+    kr = _bucket16(k, 64, oob)
+    s.pool = s.clock.jax(_admit, s.pool, _pad_rows(r.astype(np.int32), kr, oob),
+                         _pad_rows(s.point[ids], kr), _pad_rows(s.extra[ids], kr))
+    return k
+
+
+def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
+    """Passes of one pool until its queue is empty and few points are left.
+
+    **Returns:** those few points (to continue in a smaller pool), or None when all are done.
+    """
+    clock, cap, rows = s.clock, h.cap, h.rows
+    nq = len(q.pid)
+    head = 0
+    while True:
+        free = np.nonzero(h.pid < 0)[0]
+        if head < nq and len(free):
+            head += _admit_rows(s, h, q, head, free)
+        active = h.pid >= 0
+        n_active = int(active.sum())
+        if n_active == 0:
+            return None
+        if head >= nq and rows >= 256 and n_active <= rows // 16:
+            return h.take(np.nonzero(active)[0])  # few points left: a smaller pool is cheaper
+        # ---- select (JAX) and compact (numpy) ---------------------------------------------
+        sel, any_cand = clock.jax(_select, h.bound, h.total.astype(np.float32), h.count,
+                                  s.error_ratio, rows=rows, cap=cap,
+                                  max_cut=s.max_cut, split_fraction=s.split_fraction)
+        s.passes += 1
+        idx = np.flatnonzero(np.asarray(sel))
+        any_cand = np.asarray(any_cand)
+        pb = idx // cap
+        # rank of each pair within its row (idx is sorted, so a row's pairs are contiguous)
+        first = np.ones(len(pb), bool)
+        first[1:] = pb[1:] != pb[:-1]
+        starts = np.flatnonzero(first)
+        rank = np.arange(len(pb)) - np.repeat(starts, np.diff(np.append(starts, len(pb))))
+        ok = rank < (s.max_cut - h.count[pb])  # exact max_cut (ties beyond the fraction ladder)
+        nrow = np.bincount(pb[ok], minlength=rows)
+        over = active & (h.count + nrow > cap)
+        ok &= ~over[pb]
+        if not ok.all():
+            idx, pb, rank = idx[ok], pb[ok], rank[ok]
+            nrow = np.where(over, 0, nrow)
+        done = active & ~over & (~any_cand | (h.count >= s.max_cut))
+        m = len(pb)
+        if m:
+            # ---- children, shadow rays (Embree), evaluation (JAX) -------------------------
+            src = idx
+            dst = pb * cap + h.count[pb] + rank
+            parent = h.node_f[src]
+            lc, rc = s.left[parent], s.right[parent]
+            same = s.rep[lc] == s.rep[parent]
+            keep = np.where(same, lc, rc)
+            new = np.where(same, rc, lc)
+            pid = h.pid[pb]
+            vis_new = s.visible(pid, s.rep[new]) if s.use_visibility else np.ones(m, bool)
+            children = np.stack([keep, new], axis=1).astype(np.int32)
+            vis2 = np.stack([h.vis_f[src], vis_new], axis=1)
+            est = np.empty((m, 2, 3), np.float32)
+            bnd = np.empty((m, 2), np.float32)
+            # diffuse points take the kernel without the glossy lobe (several times cheaper)
+            glossy = s.point_glossy[pid]
+            for flag in (False, True):
+                sub = np.flatnonzero(glossy == flag)
+                if len(sub) == m:
+                    sub = None  # all of them: no gather
+                    n_sub = m
+                else:
+                    n_sub = len(sub)
+                for a, e, size in _pair_chunks(n_sub):
+                    part = slice(a, e) if sub is None else sub[a:e]
+                    bb, ee = clock.jax(
+                        _apply, s.pool, s.tarr, _pad_rows(pb[part].astype(np.int32), size),
+                        _pad_rows(children[part], size), _pad_rows(vis2[part], size, True),
+                        bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented)
+                    est[part] = np.asarray(ee)[:e - a]
+                    bnd[part] = np.asarray(bb)[:e - a]
+                if sub is None:
+                    break
+            e_parent = h.est_f[src].astype(np.float64)
+            h.node_f[src] = keep
+            h.node_f[dst] = new
+            h.est_f[src] = est[:, 0]
+            h.est_f[dst] = est[:, 1]
+            h.bound_f[src] = bnd[:, 0]
+            h.bound_f[dst] = bnd[:, 1]
+            h.vis_f[dst] = vis_new
+            h.total += _segment_sum(pb, est[:, 0].astype(np.float64) + est[:, 1] - e_parent, rows)
+            nrow = nrow.astype(np.int32)
+            h.count += nrow
+            h.steps += 2 * nrow
+            if s.use_visibility:
+                h.rays += nrow
+        # ---- release converged and overflowing points ------------------------------------
+        done_rows = np.nonzero(done)[0]
+        if len(done_rows):
+            h.finish(s, done_rows)
+        over_rows = np.nonzero(over)[0]
+        if len(over_rows):
+            if last:  # pragma: no cover - the last capacity is max(max_cut, k0)
+                raise AssertionError("overflow at the last capacity level")
+            overflow.append(h.take(over_rows))
+        h.release(done_rows)
+        h.release(over_rows)
+
+
+def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
+           max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
+           point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
+           progress: bool = False) -> CutResult:
+    """Find the lightcut of every shading point (the vectorized search of the module docstring).
+
+    **Arguments:**
+
+    - `tree`: a `jaxcuts._tree.LightTree`; `lights`: the `Lights` it was built over.
+    - `points`: shading points with `position`, `normal` (facing the camera), `wo`, `material`
+      (e.g. `jaxcuts.ShadingPoints`); `materials`: the scene's `MaterialTable`.
+    - `visibility_fn(x, n, light_index) -> bool (k,)`: one batch of shadow rays (numpy), e.g.
+      ``lambda x, n, li: tracer.visible(x, n, lights, li)``.
+    - `error_ratio`, `max_cut`: the criterion ``E_C <= error_ratio * Y(estimate)`` for every cut node,
+      or ``max_cut`` nodes.
+    - `initial_frontier`: int array ``(n, k)`` of node ids, padded with -1, forming a valid cut per
+      point (default: the roots). Its nodes are evaluated at each point (they count as search steps,
+      their representatives as shadow rays) and refined from there (DESIGN.md §4).
+    - `bound_fn(pt: PointData, nd: NodeData) -> bound`: replaces the per-(point, node) bound
+      (JAX, broadcasting, luminance; pass a module-level function so that it is not recompiled);
+      `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
+    - `use_visibility`: False counts every node as visible and traces no ray.
+    - `return_cut`: also return the final cuts.
+    - `split_fraction`: a pass splits the slots whose bound exceeds the threshold and
+      ``split_fraction`` times the point's largest bound (1: the heap's order, one node per pass in
+      general; 0: every slot over the threshold).
+    - `progress`: a tqdm bar over the points.
+
+    **Returns:** a `CutResult`.
+    """
+    t_start = time.perf_counter()
+    clock = _Clock()
+    tarr = tree_arrays(tree, lights)
+    pos = np.asarray(points.position, np.float32)
+    nrm = np.asarray(points.normal, np.float32)
+    wo = np.asarray(points.wo, np.float32)
+    mat = np.maximum(np.asarray(points.material), 0)
+    pts = (pos, nrm, wo, np.asarray(materials.albedo, np.float32)[mat],
+           np.asarray(materials.specular, np.float32)[mat],
+           np.asarray(materials.exponent, np.float32)[mat])
+    npts = len(pos)
+    if point_extra is None:
+        extra = np.zeros((npts, 1), np.float32)
+    else:
+        extra = np.asarray(point_extra)
+        if extra.shape[0] != npts:
+            raise ValueError(f"point_extra: expected {npts} rows, got {extra.shape[0]}")
+    if initial_frontier is None:
+        roots = np.asarray(tree.roots, np.int32)
+        frontier_all = None
+        k0 = len(roots)
+    else:
+        frontier_all = np.asarray(initial_frontier, np.int32)
+        if frontier_all.ndim != 2 or frontier_all.shape[0] != npts:
+            raise ValueError(f"initial_frontier: expected shape ({npts}, k), got {frontier_all.shape}")
+        k0 = frontier_all.shape[1]
+    kpad = _pow2(max(k0, 1))
+    caps = _capacities(kpad, int(max_cut))
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=npts, desc="lightcuts", unit="pt", leave=False)
+    s = _Search(tree, tarr, materials, pts, extra, visibility_fn, clock, error_ratio, max_cut,
+                split_fraction, bound_fn, use_visibility, return_cut, bar)
+    rep = s.rep
+    chunk = max(1024, CHUNK_SLOTS // kpad)
+    for c0 in range(0, npts, chunk):
+        c1 = min(npts, c0 + chunk)
+        pid = np.arange(c0, c1)
+        nc = len(pid)
+        # ---- the initial frontier, evaluated at every point ------------------------------
+        fr = np.full((nc, kpad), -1, np.int32)
+        fr[:, :k0] = np.broadcast_to(roots[None, :], (nc, k0)) if frontier_all is None \
+            else frontier_all[c0:c1]
+        # filled slots first (the search keeps frontiers dense)
+        order = np.argsort(fr < 0, axis=1, kind="stable")
+        fr = np.take_along_axis(fr, order, axis=1)
+        present = fr >= 0
+        cnt0 = present.sum(1).astype(np.int32)
+        if np.any(cnt0 == 0):
+            raise ValueError("initial_frontier: a point has an empty frontier")
+        pi, pj = np.nonzero(present)
+        v0 = np.ones(fr.shape, bool)
+        if use_visibility and len(pi):
+            v0[pi, pj] = s.visible(pid[pi], rep[fr[pi, pj]])
+        rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
+        tile = min(_pow2(nc, 64), max(64, _pow2_floor(CHUNK_SLOTS // 16 // kpad)))
+        b0 = np.zeros((nc, kpad), np.float32)
+        e0 = np.zeros((nc, kpad, 3), np.float32)
+        for t0 in range(0, nc, tile):
+            t1 = min(nc, t0 + tile)
+            sl = pid[t0:t1]
+            bb, ee = clock.jax(_evaluate_frontier, tarr, _pad_rows(fr[t0:t1], tile, -1),
+                               _pad_rows(s.point[sl], tile), _pad_rows(extra[sl], tile),
+                               _pad_rows(v0[t0:t1], tile, True), bound_fn=bound_fn,
+                               glossy=s.glossy, oriented=s.oriented)
+            b0[t0:t1] = np.asarray(bb)[:t1 - t0]
+            e0[t0:t1] = np.asarray(ee)[:t1 - t0]
+        q = _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
+        # ---- the capacity levels ---------------------------------------------------------
+        for li, cap in enumerate(caps):
+            if q is None:
+                break
+            q = _level(s, q, cap, li == len(caps) - 1)
+        assert q is None, "points left over after the last capacity level"
+    if bar is not None:
+        bar.close()
+    t0 = time.perf_counter()
+    cut = None
+    if return_cut:
+        width = int(s.cut_size.max()) if npts else 0
+        cut = np.full((npts, max(width, 1)), -1, np.int32)
+        for p, row in s.cuts.items():
+            cut[p, :len(row)] = row
+    clock.t["shading"] += time.perf_counter() - t0
+    total = time.perf_counter() - t_start
+    t = clock.t
+    stats = dict(time_search_s=t["search"], time_visibility_s=t["visibility"],
+                 time_shading_s=t["shading"], compile_s=t["compile"],
+                 time_overhead_s=max(0.0, total - sum(t.values())), time_cuts_total_s=total,
+                 passes=int(s.passes), shadow_rays=int(s.rays.sum()), points=int(npts),
+                 capacities=",".join(map(str, caps)))
+    return CutResult(s.radiance, s.cut_size, s.steps, s.rays, s.error_bound, cut, stats)
+    return tuple(np.asarray(a)[:k] for a in out)
+
+
+# --------------------------------------------------------------------------------------------
+# The max-heap reference (Walter et al. 2005), one point at a time
+# --------------------------------------------------------------------------------------------
+
+@functools.partial(jax.jit, static_argnames=("bound_fn",))
+def _evaluate_single(tree: TreeArrays, node, pt: PointData, vis, *, bound_fn=None):
+    return evaluate_nodes(tree, node, PointData(*(a[None] for a in pt)), vis, bound_fn)
+
+
+def _material_params(material, materials=None):
+    """(albedo, specular, exponent) float32 from a material object, a triple, or an id + table."""
+    if hasattr(material, "albedo"):
+        alb = np.asarray(material.albedo, np.float32)
+        spec = np.asarray(getattr(material, "specular", (0.0, 0.0, 0.0)), np.float32)
+        expo = np.float32(getattr(material, "exponent", 0.0))
+        return alb, spec, expo
+    if np.ndim(material) == 0:
+        i = max(int(material), 0)
+        return (np.asarray(materials.albedo[i], np.float32), np.asarray(materials.specular[i], np.float32),
+                np.float32(materials.exponent[i]))
+    alb, spec, expo = material
+    return np.asarray(alb, np.float32), np.asarray(spec, np.float32), np.float32(expo)
+
+
+def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error_ratio: float = 0.02,
+             max_cut: int = 1000, materials=None, initial_cut=None, bound_fn=None,
+             use_visibility: bool = True) -> dict:
+    """The lightcut of one shading point by Walter's max-heap refinement (Lightcuts §4).
+
+    Start from the roots (or `initial_cut`); repeatedly pop the node of largest error bound and
+    replace it by its children, until the largest bound is at most ``error_ratio * Y(estimate)`` or
+    the cut holds `max_cut` nodes. The child holding the parent's representative reuses its
+    visibility; the other traces one shadow ray. Bounds and estimates are those of the vectorized
+    search (`evaluate_nodes`, called on two nodes at a time), so the two differ only in the order of
+    the splits. Plain Python and slow: a reference for tests.
+
+    **Arguments:** `x`, `n`, `wo` (3,); `material`: a `Diffuse`/`BlinnPhong`, an
+    ``(albedo, specular, exponent)`` triple, or a material id with `materials` (a `MaterialTable`);
+    `visibility_fn(x (k,3), n (k,3), light_index (k,)) -> bool (k,)`.
+
+    **Returns:** a dict with `radiance` (3,), `cut` (node ids), `cut_size`, `search_steps`,
+    `shadow_rays`, `error_bound` (sum of the cut's bounds, luminance).
+    """
+    tarr = tree_arrays(tree, lights)
+    alb, spec, expo = _material_params(material, materials)
+    pt = PointData(jnp.asarray(x, jnp.float32), jnp.asarray(n, jnp.float32), jnp.asarray(wo, jnp.float32),
+                   jnp.asarray(alb), jnp.asarray(spec), jnp.float32(expo), jnp.zeros(1, jnp.float32))
+    xs = np.asarray(x, np.float32)[None]
+    ns = np.asarray(n, np.float32)[None]
+    rep = np.asarray(tree.rep)
+    rays = 0
+
+    def visible(light):
+        nonlocal rays
+        if not use_visibility:
+            return True
+        rays += 1
+        return bool(visibility_fn(xs, ns, np.array([light]))[0])
+
+    def evaluate(nodes, vis):
+        nodes = list(nodes) + [-1] * (2 - len(nodes))
+        vis = list(vis) + [True] * (2 - len(vis))
+        b, e = _evaluate_single(tarr, jnp.asarray(nodes, jnp.int32), pt, jnp.asarray(vis),
+                                bound_fn=bound_fn)
+        return np.asarray(b), np.asarray(e, np.float64)
+
+    start = list(np.asarray(tree.roots if initial_cut is None else initial_cut, np.int64))
+    start = [int(s) for s in start if s >= 0]
+    cut: dict[int, tuple[float, np.ndarray, bool]] = {}
+    heap: list[tuple[float, int]] = []
+    steps = 0
+    for i in range(0, len(start), 2):
+        nodes = start[i:i + 2]
+        vs = [visible(int(rep[c])) for c in nodes]
+        b, e = evaluate(nodes, vs)
+        for j, c in enumerate(nodes):
+            cut[c] = (float(b[j]), e[j], vs[j])
+            heapq.heappush(heap, (-float(b[j]), c))
+        steps += len(nodes)
+    total = np.sum([v[1] for v in cut.values()], axis=0)
+    left, right = np.asarray(tree.left), np.asarray(tree.right)
+    while heap and len(cut) < max_cut:
+        top_bound = -heap[0][0]
+        if not top_bound > error_ratio * float(total @ _LUMA):
+            break
+        _, node = heapq.heappop(heap)
+        _, e_parent, v_parent = cut.pop(node)
+        lc, rc = int(left[node]), int(right[node])
+        if rep[lc] == rep[node]:
+            vs = [v_parent, visible(int(rep[rc]))]
+        else:
+            vs = [visible(int(rep[lc])), v_parent]
+        b, e = evaluate([lc, rc], vs)
+        steps += 2
+        total = total - e_parent + e[0] + e[1]
+        for j, c in enumerate((lc, rc)):
+            cut[c] = (float(b[j]), e[j], vs[j])
+            heapq.heappush(heap, (-float(b[j]), c))
+    radiance = np.sum([v[1] for v in cut.values()], axis=0)
+    return dict(radiance=radiance.astype(np.float32), cut=np.array(sorted(cut), np.int64),
+                cut_size=len(cut), search_steps=steps, shadow_rays=rays,
+                error_bound=float(np.sum([v[0] for v in cut.values()])))
+
+
+# --------------------------------------------------------------------------------------------
+# The render method
+# --------------------------------------------------------------------------------------------
+
+def render_lightcuts(ctx):
+    """`method="lightcuts"`: a full cut search per shading point (DESIGN.md §3).
+
+    Uses the scene's cached light tree (``tree_for(scene, seed)``), the vectorized `search` with
+    Embree visibility, and returns the radiance, the per-point `cut_size`, `search_steps`,
+    `shadow_rays`, `error_bound` (luminance) and the stage times.
+    """
+    from ._render import MethodOutput
+    from ._tree import tree_for
+
+    scene = ctx.scene
+    opts = ctx.options
+    t0 = time.perf_counter()
+    tree = tree_for(scene, int(opts.get("seed", 0)))
+    t_tree = time.perf_counter() - t0
+    lights = scene.lights
+    tracer = ctx.tracer
+
+    def visibility(x, n, li):
+        return tracer.visible(x, n, lights, li)
+
+    res = search(tree, lights, ctx.points, scene.material_table, visibility,
+                 error_ratio=float(opts.get("error_ratio", 0.02)), max_cut=int(opts.get("max_cut", 1000)),
+                 split_fraction=float(opts.get("split_fraction", SPLIT_FRACTION)),
+                 progress=ctx.progress)
+    stats = dict(res.stats)
+    stats["time_tree_s"] = t_tree
+    stats["tree_nodes"] = int(tree.num_nodes)
+    per_point = dict(cut_size=res.cut_size, search_steps=res.search_steps,
+                     shadow_rays=res.shadow_rays, error_bound=res.error_bound)
+    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats)

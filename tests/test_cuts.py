@@ -1,0 +1,225 @@
+"""Lightcuts (jaxcuts._cuts): the vectorized search against the max-heap reference and the exact sum."""
+
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+import jaxcuts as jc
+from conftest import SCENES, relative_luminance_error
+from helpers import quad
+from jaxcuts._cuts import heap_cut, search
+from jaxcuts._embree import tracer_for
+from jaxcuts._render import gbuffer
+from jaxcuts._tree import tree_for
+
+
+def _scene(n=900, width=48, height=36, seed=0):
+    """A floor, a box and a glossy ball under omni, oriented and directional lights (API-built)."""
+    rng = np.random.default_rng(seed)
+    fv, ff = quad((0, 0, 0), 3.0)
+    box = trimesh.creation.box(extents=(1, 1, 1))
+    box.apply_translation((0.4, 0.5, -0.3))
+    sph = trimesh.creation.icosphere(subdivisions=2, radius=0.6)
+    sph.apply_translation((-1.0, 0.6, 0.5))
+    meshes = [
+        jc.Mesh(fv, ff, material=jc.Diffuse((0.6, 0.55, 0.5))),
+        jc.Mesh(box.vertices, box.faces, material=jc.Diffuse((0.2, 0.5, 0.8))),
+        jc.Mesh(sph.vertices, sph.faces, material=jc.BlinnPhong((0.5, 0.2, 0.2), (0.4, 0.4, 0.4), 30.0)),
+    ]
+    pos = rng.uniform((-2.5, 1.5, -2.5), (2.5, 3.0, 2.5), (n, 3))
+    nrm = rng.normal(size=(n, 3))
+    nrm[:, 1] = -np.abs(nrm[:, 1]) - 0.5
+    nd = n // 10
+    dirs = rng.normal(size=(nd, 3))
+    dirs[:, 1] = np.abs(dirs[:, 1]) + 0.2
+    lights = jc.Lights.concat([
+        jc.Lights.omni(pos[:n // 3], rng.uniform(0.2, 1, (n // 3, 3)) * 40 / n),
+        jc.Lights.oriented(pos[n // 3:], nrm[n // 3:], rng.uniform(0.2, 1, (n - n // 3, 3)) * 40 / n),
+        jc.Lights.directional(dirs, rng.uniform(0.05, 0.2, (nd, 3)) * 8 / nd),
+    ])
+    cam = jc.Camera(eye=(3.5, 3.0, 4.5), target=(0, 0.4, 0), width=width, height=height, fov_deg=50)
+    return jc.Scene(meshes=meshes, lights=lights, camera=cam)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return _scene(2000, 40, 30)
+
+
+@pytest.fixture(scope="module")
+def renders(scene):
+    """Lightcuts with three seeds of the representatives, and the exact image."""
+    return [jc.render(scene, "lightcuts", seed=s) for s in range(3)], jc.render(scene, "exact")
+
+
+def _accuracy(lc, ex):
+    hit = lc.gbuffer.hit
+    err, signed = relative_luminance_error(lc.image[hit], ex.image[hit])
+    return err.mean(), np.percentile(err, 95), signed.mean()
+
+
+def _bound_holds(lc, ex):
+    hit = lc.gbuffer.hit
+    true_err = np.abs(jc.luminance(lc.image) - jc.luminance(ex.image))[hit]
+    return np.all(lc.maps["error_bound"][hit] >= true_err * (1 - 1e-4) - 1e-7)
+
+
+def test_lightcuts_against_exact(renders):
+    """The accuracy target at error_ratio 0.02 (mean <= 2.2 %, p95 <= 5.5 %, |signed| <= 0.8 %).
+
+    The error is correlated across the image because representatives are shared (DESIGN.md §3): on
+    this scene the signed mean of one render moves by about +-1 % with the representatives' seed,
+    so the signed target is checked on the mean over three seeds (the estimator is unbiased over
+    the representatives' draw), mean and p95 on every seed; seed 0 meets all three.
+    """
+    lcs, ex = renders
+    acc = np.array([_accuracy(lc, ex) for lc in lcs])
+    assert np.all(acc[:, 0] <= 0.022) and np.all(acc[:, 1] <= 0.055), acc
+    assert abs(acc[:, 2].mean()) <= 0.008 and abs(acc[0, 2]) <= 0.008, acc
+    for lc in lcs:
+        assert _bound_holds(lc, ex)  # the certified bound holds at every pixel
+        s = lc.stats
+        assert s["search_steps_mean"] <= 2.2 * s["cut_size_mean"]
+        assert 3 < s["cut_size_mean"] < 0.5 * s["lights"]  # far fewer nodes than lights
+        assert s["shadow_rays"] == int(lc.maps["shadow_rays"][lc.gbuffer.hit].sum())
+
+
+def test_cut_statistics_are_consistent(renders):
+    lc = renders[0][0]
+    hit = lc.gbuffer.hit
+    cut, steps, rays = (lc.maps[k][hit] for k in ("cut_size", "search_steps", "shadow_rays"))
+    roots = 3
+    # every split adds one node and evaluates two; one new ray per split plus one per root
+    np.testing.assert_array_equal(steps, roots + 2 * (cut - roots))
+    np.testing.assert_array_equal(rays, cut)
+
+
+def _sample_points(scene, k, seed=0):
+    _, pts, hit, _ = gbuffer(scene)
+    idx = np.nonzero(hit)[0]
+    idx = np.sort(np.random.default_rng(seed).choice(idx, min(k, len(idx)), replace=False))
+    return pts.subset(idx)
+
+
+def test_vectorized_matches_the_heap(scene):
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    pts = _sample_points(scene, 40)
+    res = search(tree, scene.lights, pts, scene.material_table, vis, error_ratio=0.02, max_cut=1000,
+                 return_cut=True)
+    heap = [heap_cut(tree, scene.lights, pts.position[i], pts.normal[i], pts.wo[i], pts.material[i],
+                     vis, error_ratio=0.02, max_cut=1000, materials=scene.material_table)
+            for i in range(len(pts))]
+    hc = np.array([h["cut_size"] for h in heap], float)
+    assert abs(res.cut_size.mean() / hc.mean() - 1) <= 0.03, (res.cut_size.mean(), hc.mean())
+    # the heap's statistics follow the same conventions
+    np.testing.assert_array_equal([h["search_steps"] for h in heap], 3 + 2 * (hc - 3))
+    # both estimates are within their certified bounds of the truth, hence of each other
+    yv = jc.luminance(res.radiance)
+    yh = jc.luminance(np.array([h["radiance"] for h in heap]))
+    eh = np.array([h["error_bound"] for h in heap])
+    assert np.all(np.abs(yv - yh) <= res.error_bound + eh + 1e-6)
+    assert np.mean(np.abs(yv - yh) / yh) <= 0.02
+    # the cuts are valid: every light covered exactly once
+    for i in range(len(pts)):
+        c = res.cut[i][res.cut[i] >= 0]
+        assert len(c) == res.cut_size[i]
+        lights = np.concatenate([tree.lights_of(int(j)) for j in c])
+        assert len(lights) == len(scene.lights) and len(np.unique(lights)) == len(lights)
+
+
+def test_max_cut_is_respected(scene):
+    r = jc.render(scene, "lightcuts", max_cut=20, width=24, height=18)
+    cut = r.maps["cut_size"][r.gbuffer.hit]
+    assert cut.max() == 20 and np.mean(cut == 20) > 0.5
+
+
+def test_determinism_and_no_recompilation(scene):
+    a = jc.render(scene, "lightcuts", width=24, height=18, seed=3)
+    b = jc.render(scene, "lightcuts", width=24, height=18, seed=3)
+    np.testing.assert_array_equal(a.image, b.image)
+    assert b.stats["compile_s"] == 0.0  # compiled once per shape bucket
+    c = jc.render(scene, "lightcuts", width=24, height=18, seed=4)  # other representatives
+    assert not np.array_equal(a.image, c.image)
+    hit = a.gbuffer.hit
+    err, _ = relative_luminance_error(c.image[hit], a.image[hit])
+    assert err.mean() < 0.05
+
+
+def test_initial_frontier_and_no_visibility(scene):
+    """A search from a given cut (the roots' children) and the unshadowed mode of the spatial method."""
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 30, seed=1)
+    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    frontier = np.tile(np.append(kids, -1)[None], (len(pts), 1))  # padded with -1
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    a = search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=frontier)
+    b = search(tree, scene.lights, pts, scene.material_table, vis)
+    assert np.all(a.search_steps == len(kids) + 2 * (a.cut_size - len(kids)))
+    assert abs(a.cut_size.mean() / b.cut_size.mean() - 1) < 0.03
+    np.testing.assert_allclose(jc.luminance(a.radiance), jc.luminance(b.radiance), rtol=0.05)
+
+    def never(x, n, li):
+        raise AssertionError("no ray may be traced")
+
+    u = search(tree, scene.lights, pts, scene.material_table, never, use_visibility=False)
+    assert np.all(u.shadow_rays == 0)
+    assert np.all(jc.luminance(u.radiance) >= jc.luminance(b.radiance) * 0.9)  # unshadowed >= shadowed
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(SCENES, "cornell.toml")),
+                    reason="scenes/cornell.toml not present")
+def test_cornell_against_exact():
+    from jaxcuts._loader import load_scene
+
+    scene = load_scene(os.path.join(SCENES, "cornell.toml"), width=40, height=40)
+    lc = jc.render(scene, "lightcuts")
+    ex = jc.render(scene, "exact")
+    mean, p95, signed = _accuracy(lc, ex)
+    assert mean <= 0.022 and p95 <= 0.055 and abs(signed) <= 0.008, (mean, p95, signed)
+    assert _bound_holds(lc, ex)
+    assert lc.stats["search_steps_mean"] <= 2.2 * lc.stats["cut_size_mean"]
+
+
+def test_kernel_estimate_equals_the_radiometry():
+    """The search's component-form estimate agrees with `jaxcuts._radiometry.contribution`."""
+    from jaxcuts._cuts import _estimate_components
+    from jaxcuts._radiometry import contribution
+
+    rng = np.random.default_rng(8)
+    k = 500
+    f = np.float32
+    x = rng.normal(size=(k, 3)).astype(f)
+    n = rng.normal(size=(k, 3))
+    n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(f)
+    wo = rng.normal(size=(k, 3))
+    wo = (wo / np.linalg.norm(wo, axis=1, keepdims=True)).astype(f)
+    alb, spec, inten = (rng.uniform(0, 1, (k, 3)).astype(f) for _ in range(3))
+    expo = rng.choice([0.0, 1.0, 30.0, 300.0], k).astype(f)
+    kind = rng.integers(0, 3, k).astype(np.int32)
+    lpos = rng.normal(size=(k, 3)).astype(f) * 2
+    lnrm = rng.normal(size=(k, 3))
+    lnrm = (lnrm / np.linalg.norm(lnrm, axis=1, keepdims=True)).astype(f)
+    vis = (rng.random(k) < 0.8).astype(f)
+
+    def comp(a):
+        return tuple(a[:, i] for i in range(3))
+
+    for s, glossy in ((spec, True), (np.zeros_like(spec), False)):
+        ref = np.asarray(contribution(x, n, wo, alb, s, expo, kind, lpos, lnrm, inten, vis))
+        c = np.stack(_estimate_components(comp(x), comp(n), comp(wo), comp(alb), comp(s), expo, kind,
+                                          comp(lpos), comp(lnrm), comp(inten), vis, glossy=glossy),
+                     axis=-1)
+        # rounding only: one ulp of cos_h is amplified `exponent`-fold by the lobe (300 here)
+        np.testing.assert_allclose(c, ref, rtol=1e-4, atol=1e-30)
+        assert np.median(np.abs(c - ref) / np.maximum(np.abs(ref), 1e-30)) < 1e-6
