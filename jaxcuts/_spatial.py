@@ -1,0 +1,886 @@
+"""`method="spatial"`: the cut search sped up by clustering shading points in space (DESIGN.md §4).
+
+The paper (Wang, Xie and Wang, "Efficient search of lightcuts by spatial clustering", SIGGRAPH Asia
+2011 Sketches; the long version is in ``paper/``, §3.2) observes that nearby shading points with
+similar normals and the same material have similar light cuts (Walter et al., "Lightcuts",
+SIGGRAPH 2005). It therefore
+
+1. cuts the scene's bounding box into a uniform cubic grid (`grid_res` cells along its longest
+   side; `make_grid`),
+2. clusters the shading points inside each cell, online in image scan order: a point joins the
+   first existing cluster of its cell whose *representative* has the same material and a normal
+   within `angle_deg` of its own, or else becomes the representative of a new cluster
+   (`cluster_points`, equal to the sequential `cluster_points_sequential`),
+3. computes one *initial cut* per cluster at its representative, made coarser by two measures
+   (`initial_cuts`): the threshold of formula (1) is computed as if every node were visible, and
+   the bound is the paper's formula (4)
+
+   $$ E^{up}_C(P) = M^{up}_C(x_r) \\; \\min_{p \\in GV} G^{up}_C(p) \\; I_C, $$
+
+   with `GV` the 8 corners of the cluster's grid cell and `x_r` the representative,
+4. starts every point of the cluster (the representative included) from that cut: its nodes are
+   evaluated with the ordinary bounds of the point, the *under-split* ones are refined as in
+   Lightcuts, the others are kept; a kept node is *over-split* when its parent would already have
+   met the point's criterion (counted, never merged: an over-split node only makes the estimate
+   more accurate).
+
+The cut search itself is the shared vectorized one of `jaxcuts._cuts` (never a fork): the initial
+cuts use its `bound_fn` / `use_visibility` options, the points its `initial_frontier`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+# --------------------------------------------------------------------------------------------
+# 1. The grid
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """A uniform grid of cubic cells over a box.
+
+    - `origin` (3,) float64: the box's lower corner.
+    - `cell_size` float: the side of a cell (the box's longest side over `grid_res`).
+    - `shape` (3,) int: cells along x, y, z (`grid_res` along the longest side, at least 1 along
+      every side; the grid may stick out of the box on the shorter sides by less than a cell).
+
+    Cells are numbered ``(ix * shape[1] + iy) * shape[2] + iz``.
+    """
+
+    origin: np.ndarray
+    cell_size: float
+    shape: tuple
+
+    @property
+    def num_cells(self) -> int:
+        return int(np.prod(self.shape))
+
+    def cell_coords(self, points) -> np.ndarray:
+        """Integer cell coordinates `(n, 3)` of points (points outside are clamped to the grid)."""
+        p = np.asarray(points, np.float64)
+        q = np.floor((p - self.origin) / self.cell_size)
+        return np.clip(q, 0, np.asarray(self.shape) - 1).astype(np.int64)
+
+    def cell_of(self, points) -> np.ndarray:
+        """Flat cell index `(n,)` int64 of points."""
+        q = self.cell_coords(points)
+        return (q[:, 0] * self.shape[1] + q[:, 1]) * self.shape[2] + q[:, 2]
+
+    def unflatten(self, cells) -> np.ndarray:
+        """Integer coordinates `(k, 3)` of flat cell indices."""
+        c = np.asarray(cells, np.int64)
+        iz = c % self.shape[2]
+        iy = (c // self.shape[2]) % self.shape[1]
+        ix = c // (self.shape[2] * self.shape[1])
+        return np.stack([ix, iy, iz], axis=1)
+
+    def cell_bounds(self, cells) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corners `(k, 3)` float64 of flat cell indices."""
+        lo = self.origin + self.unflatten(cells) * self.cell_size
+        return lo, lo + self.cell_size
+
+    def corners(self, cells) -> np.ndarray:
+        """The 8 corners `(k, 8, 3)` float64 of flat cell indices (corner `i` takes the upper
+        coordinate along axis `a` when bit `a` of `i` is set)."""
+        lo, hi = self.cell_bounds(cells)
+        bits = (np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1  # (8, 3)
+        return np.where(bits[None].astype(bool), hi[:, None, :], lo[:, None, :])
+
+
+def make_grid(bbox, grid_res: int) -> Grid:
+    """The paper's grid: cubic cells, `grid_res` of them along the longest side of `bbox`.
+
+    **Arguments:**
+
+    - `bbox`: ``(lo, hi)`` corners of the scene's bounding box (`Scene.bbox`).
+    - `grid_res`: cells along the longest side (the paper uses 40).
+
+    **Returns:** a `Grid`. A degenerate (flat) box still gets cubic cells of the longest side's
+    size; a box of a single point gets cells of size 1.
+    """
+    if isinstance(grid_res, bool) or int(grid_res) != grid_res or grid_res < 1:
+        raise ValueError(f"grid_res: must be a positive integer, got {grid_res!r}")
+    lo = np.asarray(bbox[0], np.float64)
+    hi = np.asarray(bbox[1], np.float64)
+    ext = hi - lo
+    longest = float(ext.max())
+    cell = longest / grid_res if longest > 0 else 1.0
+    # ceil with a relative tolerance so that the longest side gets exactly grid_res cells.
+    shape = np.maximum(1, np.ceil(ext / cell * (1 - 1e-9))).astype(np.int64)
+    shape = np.minimum(shape, grid_res)
+    return Grid(origin=lo, cell_size=float(cell), shape=tuple(int(s) for s in shape))
+
+
+# --------------------------------------------------------------------------------------------
+# 2. Clustering in a cell, online in scan order
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Clustering:
+    """Clusters of shading points (DESIGN.md §4.2).
+
+    - `cluster` (n,) int32: cluster id of every point. Clusters are numbered in the scan order of
+      their representatives (the order in which the online algorithm creates them).
+    - `representative` (k,) int64: the point index of each cluster's representative (increasing).
+    - `cell` (k,) int64: the grid cell of each cluster.
+    - `size` (k,) int64: points per cluster.
+    - `rounds`: passes of the vectorized algorithm (the largest number of clusters in a cell).
+    """
+
+    cluster: np.ndarray
+    representative: np.ndarray
+    cell: np.ndarray
+    size: np.ndarray
+    rounds: int
+
+    @property
+    def num_clusters(self) -> int:
+        return int(len(self.representative))
+
+
+def _cos_threshold(angle_deg: float) -> float:
+    return math.cos(math.radians(float(angle_deg)))
+
+
+def normals_match(n_rep, n_point, cos_max: float) -> np.ndarray:
+    """``n_rep . n_point >= cos(angle_deg)`` elementwise, in float64 with a fixed order of the
+    sums (so that the vectorized and the sequential clusterings take bit-identical decisions)."""
+    a = np.asarray(n_rep, np.float64)
+    b = np.asarray(n_point, np.float64)
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    return dot >= cos_max
+
+
+def cluster_points(cell, normal, material, angle_deg: float = 10.0) -> Clustering:
+    """Cluster shading points per grid cell, online in scan order, vectorized (DESIGN.md §4.2).
+
+    A point (taken in scan order) joins the first existing cluster of its cell whose
+    representative has the same material and a normal within `angle_deg` of its own
+    (``n_rep . n >= cos(angle_deg)``); otherwise it founds a new cluster and is its representative.
+
+    **Arguments:**
+
+    - `cell` (n,) int: grid cell of every point (`Grid.cell_of`).
+    - `normal` (n, 3): unit normals (facing the camera).
+    - `material` (n,) int: material ids.
+    - `angle_deg`: the normal angle threshold (the paper uses 10 degrees).
+
+    **Returns:** a `Clustering`, identical to `cluster_points_sequential`.
+
+    **Algorithm** (rounds, vectorized over cells). Points are stably sorted by cell, so each cell's
+    points stay in scan order. Round `k` takes, in every cell that still has unassigned points, the
+    first unassigned point `r_k` as a new representative and assigns to it every unassigned point
+    of the cell after it that matches it. The number of rounds is the largest number of clusters
+    in a cell; each round only touches the still unassigned points.
+
+    *Proof that this is the online result.* Fix a cell with online representatives
+    ``r_1 < r_2 < ...`` (scan order = creation order). Induction hypothesis after round ``k-1``:
+    the representatives made so far are ``r_1..r_{k-1}``, and a point is assigned iff it is one of
+    them or matches one of them that precedes it, in which case it is assigned to the *first* such
+    (online, a point compares with the representatives created before it, in creation order, and
+    these are exactly the ``r_j < p``). Round `k`: let `q` be the first unassigned point. It
+    follows ``r_{k-1}`` (which was the first unassigned point of the previous round), it matches
+    none of ``r_1..r_{k-1}``, and every point between ``r_{k-1}`` and `q` is assigned, hence not a
+    representative online; so online `q` meets only ``r_1..r_{k-1}`` before it, matches none, and
+    founds cluster `k`: ``q = r_k``. A point ``p > r_k`` still unassigned matches none of
+    ``r_1..r_{k-1}``; if it matches ``r_k`` (which precedes it), its first match online is
+    ``r_k``, where the round assigns it; if not, it stays unassigned, as the hypothesis requires.
+    No unassigned point precedes ``r_k``. Hence the hypothesis holds after round `k`, and when no
+    point is left every point sits in its online cluster. (Matching is a predicate of the pair
+    (representative, point) only, so ties and non-transitivity do not matter.)
+    """
+    cell = np.asarray(cell, np.int64)
+    n = len(cell)
+    nrm = np.asarray(normal, np.float64)
+    mat = np.asarray(material, np.int64)
+    if nrm.shape != (n, 3) or mat.shape != (n,):
+        raise ValueError(f"cluster_points: shapes do not agree: cell {cell.shape}, normal {nrm.shape}, "
+                         f"material {mat.shape}")
+    cos_max = _cos_threshold(angle_deg)
+    order = np.argsort(cell, kind="stable")
+    c = cell[order]
+    ns = nrm[order]
+    ms = mat[order]
+    label = np.full(n, -1, np.int64)  # sorted position of the point's representative
+    u = np.arange(n, dtype=np.int64)  # unassigned sorted positions, increasing
+    rounds = 0
+    while len(u):
+        cu = c[u]
+        first = np.ones(len(u), bool)
+        first[1:] = cu[1:] != cu[:-1]
+        reps = u[first]
+        r = reps[np.cumsum(first) - 1]  # the current representative of each unassigned point's cell
+        take = (u == r) | ((ms[u] == ms[r]) & normals_match(ns[r], ns[u], cos_max))
+        label[u[take]] = r[take]
+        u = u[~take]
+        rounds += 1
+    rep_sorted = label == np.arange(n)
+    rep_points = np.sort(order[rep_sorted])
+    rep_of_point = np.empty(n, np.int64)
+    rep_of_point[order] = order[label]
+    cluster = np.searchsorted(rep_points, rep_of_point).astype(np.int32)
+    size = np.bincount(cluster, minlength=len(rep_points)).astype(np.int64)
+    return Clustering(cluster=cluster, representative=rep_points, cell=cell[rep_points], size=size,
+                      rounds=rounds)
+
+
+def cluster_points_sequential(cell, normal, material, angle_deg: float = 10.0) -> np.ndarray:
+    """The paper's online clustering, one point at a time (a reference for tests).
+
+    **Returns:** (n,) int32 cluster ids, numbered in creation order.
+    """
+    cell = np.asarray(cell, np.int64)
+    nrm = np.asarray(normal, np.float64)
+    mat = np.asarray(material, np.int64)
+    cos_max = _cos_threshold(angle_deg)
+    reps: dict[int, list[tuple[int, int]]] = {}  # cell -> [(cluster id, representative point)]
+    out = np.empty(len(cell), np.int32)
+    count = 0
+    for i in range(len(cell)):
+        for cid, r in reps.get(int(cell[i]), ()):
+            if mat[r] == mat[i] and bool(normals_match(nrm[r], nrm[i], cos_max)):
+                out[i] = cid
+                break
+        else:
+            reps.setdefault(int(cell[i]), []).append((count, i))
+            out[i] = count
+            count += 1
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Cluster visualisation (the paper's figure 2)
+# --------------------------------------------------------------------------------------------
+
+
+def _cluster_colours(k: int, seed: int) -> np.ndarray:
+    """`(k, 3)` uint8 random bright colours."""
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(0.25, 1.0, (k, 3)) * 255 + 0.5).astype(np.uint8)
+
+
+def cluster_map(gbuffer, grid: Grid, angle_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """Cluster id and grid cell per pixel of a G-buffer (-1 where nothing was hit).
+
+    The clustering is recomputed from the G-buffer (its first camera sample per pixel), which is
+    exactly the clustering of a render with one sample per pixel (the paper's setting).
+
+    **Returns:** ``(cluster, cell)``, both `(H, W)` int64.
+    """
+    hit = np.asarray(gbuffer.hit)
+    h, w = hit.shape
+    idx = np.nonzero(hit.ravel())[0]
+    pos = np.asarray(gbuffer.position).reshape(-1, 3)[idx]
+    nrm = np.asarray(gbuffer.normal).reshape(-1, 3)[idx]
+    mat = np.asarray(gbuffer.material).reshape(-1)[idx]
+    cell = grid.cell_of(pos)
+    cl = cluster_points(cell, nrm, mat, angle_deg)
+    cluster_px = np.full(h * w, -1, np.int64)
+    cell_px = np.full(h * w, -1, np.int64)
+    cluster_px[idx] = cl.cluster
+    cell_px[idx] = cell
+    return cluster_px.reshape(h, w), cell_px.reshape(h, w)
+
+
+def cluster_image(gbuffer, grid: Grid, angle_deg: float = 10.0, *, seed: int = 0,
+                  background=(255, 255, 255)) -> np.ndarray:
+    """A picture of the clusters like the paper's figure 2: a random colour per cluster, the grid
+    cells' borders in black.
+
+    **Arguments:**
+
+    - `gbuffer`: a `GBuffer` (``result.gbuffer``).
+    - `grid`: the `Grid` of the render (``make_grid(scene.bbox, grid_res)``).
+    - `angle_deg`: the normal threshold of the render.
+    - `seed`: seed of the colours; `background`: colour where nothing was hit.
+
+    **Returns:** `(H, W, 3)` uint8. A pixel is drawn black when its right or lower neighbour lies
+    in another grid cell (both hit), so the cells' outlines appear as in the paper.
+    """
+    cluster, cell = cluster_map(gbuffer, grid, angle_deg)
+    h, w = cluster.shape
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = np.asarray(background, np.uint8)
+    hit = cluster >= 0
+    colours = _cluster_colours(int(cluster.max()) + 1 if hit.any() else 0, seed)
+    img[hit] = colours[cluster[hit]]
+    border = np.zeros((h, w), bool)
+    diff_r = (cell[:, 1:] != cell[:, :-1]) & hit[:, 1:] & hit[:, :-1]
+    diff_d = (cell[1:, :] != cell[:-1, :]) & hit[1:, :] & hit[:-1, :]
+    border[:, :-1] |= diff_r
+    border[:-1, :] |= diff_d
+    img[border] = 0
+    return img
+
+
+def write_cluster_png(path, result, scene, *, seed: int = 0):
+    """Write `cluster_image` of a spatial (or any) render result as a PNG; returns the path.
+
+    **Arguments:** `path`; `result`: a `RenderResult` (its G-buffer and its `grid_res` /
+    `angle_deg` options are used); `scene`: the scene it was rendered from (for its box).
+    """
+    from pathlib import Path
+
+    from PIL import Image
+
+    grid = make_grid(scene.bbox, int(result.options.get("grid_res", 40)))
+    img = cluster_image(result.gbuffer, grid, float(result.options.get("angle_deg", 10.0)), seed=seed)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(img).save(path)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# 3. The initial cuts: formula (4) and the threshold of an unshadowed estimate
+# --------------------------------------------------------------------------------------------
+
+
+def cell_corner_bound(pt, nd):
+    """The paper's coarsened bound, formula (4): ``M_upper(x_r) * min_{p in GV} G_upper(p) * I_C``.
+
+    A `bound_fn` of `jaxcuts._cuts.search`: `pt` is the representative (`x_r`, its normal and
+    material: `M_upper` is unchanged, since the points of a cluster share the material and have
+    similar normals) and ``pt.extra`` holds the 8 corners ``(..., 8, 3)`` of its grid cell, at which
+    `G_upper` (the part that depends on the distance and direction to the cluster) is evaluated;
+    the smallest is used. Same zero/infinity conventions as `jaxcuts._bounds.error_bound`: a node
+    whose box contains all 8 corners (point lights) gets an infinite bound and is refined.
+
+    **Returns:** the luminance bound, shaped like the node arrays.
+    """
+    import jax.numpy as jnp
+
+    from ._bounds import SAFETY, G_upper, M_upper
+    from ._radiometry import luminance
+
+    m = M_upper(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, nd.kind, nd.bbox_min,
+                nd.bbox_max)
+    g = G_upper(pt.extra, nd.kind[..., None], nd.bbox_min[..., None, :], nd.bbox_max[..., None, :],
+                nd.cone_axis[..., None, :], nd.cone_cos[..., None])
+    g = jnp.min(g, axis=-1)
+    mi = luminance(m * nd.intensity)
+    finite = jnp.isfinite(g)
+    return jnp.where(mi > 0, jnp.where(finite, mi * jnp.where(finite, g, 0.0) * SAFETY, jnp.inf), 0.0)
+
+
+@dataclasses.dataclass
+class InitialCuts:
+    """One cut per cluster, as rows of node ids packed to the left and padded with -1.
+
+    - `cut` (k, w) int32; `size` (k,) int32 nodes per cut; `steps` (k,) int32 node evaluations of
+      the representative's coarsened search (plus, with progressive coarsening, the parents
+      evaluated to decide merges).
+    """
+
+    cut: np.ndarray
+    size: np.ndarray
+    steps: np.ndarray
+
+
+def _pack_rows(nodes: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Rows of `nodes` keeping the `keep` entries, packed to the left, padded with -1, trimmed to
+    the widest row."""
+    keep = keep & (nodes >= 0)
+    width = max(int(keep.sum(1).max()) if len(nodes) else 0, 1)
+    out = np.full((len(nodes), width), -1, np.int32)
+    r, _ = np.nonzero(keep)
+    pos = np.cumsum(keep, axis=1) - 1
+    out[r, pos[keep]] = nodes[keep]
+    return out
+
+
+def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
+                 error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
+                 progress: bool = False):
+    """The initial cut of every cluster, searched at its representative (DESIGN.md §4.3).
+
+    The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
+    coarsening measures:
+
+    - *threshold as if everything were visible* (measure 1 in its limit: the paper raises the
+      threshold whenever a later point sees a node the representative does not; we count every node
+      as visible from the start): ``use_visibility=False``, so the estimate -- and the threshold
+      ``error_ratio * Y(estimate)`` -- is unshadowed, and no shadow ray is traced;
+    - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners.
+
+    **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
+    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion.
+
+    **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
+    """
+    from ._cuts import SPLIT_FRACTION, search
+
+    reps = points.subset(clustering.representative)
+    corners = grid.corners(clustering.cell).astype(np.float32)
+    res = search(tree, lights, reps, materials, _no_visibility, error_ratio=error_ratio,
+                 max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
+                 point_extra=corners, return_cut=True,
+                 split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
+                 progress=progress)
+    cut = _pack_rows(res.cut, res.cut >= 0)
+    return InitialCuts(cut=cut, size=res.cut_size.astype(np.int32),
+                       steps=res.search_steps.astype(np.int32)), res.stats
+
+
+def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility=False
+    raise AssertionError("the initial cuts trace no shadow rays")
+
+
+# --------------------------------------------------------------------------------------------
+# 4. Per-point searches from the cluster's cut, over-split nodes, progressive coarsening
+# --------------------------------------------------------------------------------------------
+
+
+def _node_bounds_fn():
+    import jax
+    import jax.numpy as jnp
+
+    from ._bounds import PointData
+    from ._cuts import evaluate_nodes
+
+    @jax.jit
+    def node_bounds(tarr, node, x, n, wo, albedo, specular, exponent):
+        """Ordinary bounds of nodes `(P, K)` at points `(P,)` (0 for -1 and leaves)."""
+        pt = PointData(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],
+                       exponent[:, None], None)
+        bound, _ = evaluate_nodes(tarr, node, pt, jnp.ones(node.shape, bool))
+        return bound
+
+    return node_bounds
+
+
+_NODE_BOUNDS = None
+
+
+def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile_slots: int = 1 << 18):
+    """Ordinary error bounds (luminance) of the nodes ``nodes[i, :]`` at shading point `i`.
+
+    `nodes` is `(n, K)` int, -1 for none (bound 0); evaluated in JAX in tiles of fixed shape.
+    Used for the over-split test and for progressive coarsening.
+    """
+    import jax.numpy as jnp
+
+    from ._cuts import _pad_rows, _pow2, tree_arrays
+
+    global _NODE_BOUNDS
+    if _NODE_BOUNDS is None:
+        _NODE_BOUNDS = _node_bounds_fn()
+    n, k = nodes.shape
+    out = np.zeros((n, k), np.float32)
+    if n == 0 or k == 0:
+        return out
+    kp = _pow2(k, 8)
+    nodes = np.asarray(nodes, np.int32)
+    if kp != k:
+        nodes = np.concatenate([nodes, np.full((n, kp - k), -1, np.int32)], axis=1)
+    tarr = tree_arrays(tree, lights)
+    mat = np.maximum(np.asarray(points.material), 0)
+    attrs = (np.asarray(points.position, np.float32), np.asarray(points.normal, np.float32),
+             np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
+             np.asarray(materials.specular, np.float32)[mat],
+             np.asarray(materials.exponent, np.float32)[mat])
+    tile = min(_pow2(n, 16), max(16, _pow2(tile_slots // kp)))
+    for s in range(0, n, tile):
+        e = min(n, s + tile)
+        b = _NODE_BOUNDS(tarr, jnp.asarray(_pad_rows(nodes[s:e], tile, -1)),
+                         *(jnp.asarray(_pad_rows(a[s:e], tile)) for a in attrs))
+        out[s:e] = np.asarray(b)[:e - s, :k]
+    return out
+
+
+def count_over_split(tree, lights, points, materials, cut: np.ndarray, radiance: np.ndarray,
+                     error_ratio: float) -> np.ndarray:
+    """Over-split nodes per point: nodes of its final cut whose parent would already have met the
+    point's criterion, ``E_parent(x) <= error_ratio * Y(final estimate)`` (the paper's case 3,
+    §3.2; the parent's ordinary bound evaluated at the point at the end).
+
+    **Arguments:** `cut` `(n, w)` final cut node ids padded with -1; `radiance` `(n, 3)` the final
+    estimates. **Returns:** `(n,)` int32.
+    """
+    from ._radiometry import LUMA
+
+    parent = np.where(cut >= 0, np.asarray(tree.parent)[np.maximum(cut, 0)], -1)
+    threshold = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
+    out = np.zeros(len(cut), np.int32)
+    # rows are packed to the left: evaluate each point's own width only (powers of two)
+    size = (cut >= 0).sum(1)
+    width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
+    for w in np.unique(width):
+        sel = np.nonzero(width == w)[0]
+        par = parent[sel, :w]
+        bound = node_bounds_at(tree, lights, points.subset(sel), materials, par)
+        out[sel] = ((par >= 0) & (bound <= threshold[sel, None])).sum(1)
+    return out
+
+
+def _sibling_parents(tree, rows: np.ndarray) -> np.ndarray:
+    """Per row of cut nodes, the parents both of whose children are in the row (padded -1)."""
+    parent = np.where(rows >= 0, np.asarray(tree.parent)[np.maximum(rows, 0)], -1)
+    k, w = rows.shape
+    r = np.repeat(np.arange(k), w)
+    p = parent.reshape(-1)
+    ok = p >= 0
+    key = r[ok].astype(np.int64) * (int(tree.num_nodes) + 1) + p[ok]
+    uniq, counts = np.unique(key, return_counts=True)
+    both = uniq[counts == 2]
+    rr = (both // (int(tree.num_nodes) + 1)).astype(np.int64)
+    pp = (both % (int(tree.num_nodes) + 1)).astype(np.int32)
+    counts_r = np.bincount(rr, minlength=k)
+    out = np.full((k, max(int(counts_r.max()) if k else 0, 1)), -1, np.int32)
+    start = np.concatenate([[0], np.cumsum(counts_r)[:-1]])
+    out[rr, np.arange(len(rr)) - start[rr]] = pp
+    return out
+
+
+def _merge_siblings(tree, rows: np.ndarray, merge_parents: np.ndarray) -> np.ndarray:
+    """Replace, in each row, the two children of every parent of `merge_parents[row]` by the
+    parent; rows stay packed to the left."""
+    k, w = rows.shape
+    parent = np.where(rows >= 0, np.asarray(tree.parent)[np.maximum(rows, 0)], -1)
+    mm = int(tree.num_nodes) + 1
+    mkey = np.arange(k)[:, None].astype(np.int64) * mm + merge_parents
+    mkey = np.sort(mkey[merge_parents >= 0])
+    key = np.arange(k)[:, None].astype(np.int64) * mm + parent
+    hit = (parent >= 0) & np.isin(key, mkey)
+    # the first child of a merged pair (in slot order) becomes the parent, the second is dropped
+    flat = np.where(hit.reshape(-1), key.reshape(-1), -1)
+    first = np.zeros(k * w, bool)
+    sel = np.nonzero(flat >= 0)[0]
+    _, idx = np.unique(flat[sel], return_index=True)
+    first[sel[idx]] = True
+    first = first.reshape(k, w)
+    new = np.where(first, parent, rows)
+    keep = ~hit | first
+    return _pack_rows(new, keep)
+
+
+@dataclasses.dataclass
+class SpatialResult:
+    """Everything `spatial_search` computed (numpy), per point and per cluster.
+
+    - per point: `radiance` (n, 3), `cut_size`, `search_steps` (the point's own node evaluations:
+      its initial cut evaluated at it plus two per split), `shadow_rays`, `error_bound`,
+      `over_split` (or None when not counted), `cluster`, `wave`;
+    - `grid`, `clustering`, `initial` (the representatives' cuts, before progressive coarsening),
+      `cuts_used` (list, one `InitialCuts` per wave: the cuts the wave started from);
+    - `cut` (n, w): the final cuts, padded with -1 (``return_cut=True``), else None;
+    - `stats`: scalars (see `spatial_search`).
+    """
+
+    radiance: np.ndarray
+    cut_size: np.ndarray
+    search_steps: np.ndarray
+    shadow_rays: np.ndarray
+    error_bound: np.ndarray
+    over_split: np.ndarray | None
+    cluster: np.ndarray
+    wave: np.ndarray
+    grid: Grid
+    clustering: Clustering
+    initial: InitialCuts
+    cuts_used: list
+    stats: dict
+    cut: np.ndarray | None = None
+
+
+_TIME_KEYS = ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")
+
+
+def _add_stats(acc: dict, st: dict, prefix: str = ""):
+    for k in _TIME_KEYS + ("passes",):
+        if k in st:
+            acc[prefix + k] = acc.get(prefix + k, 0) + st[k]
+
+
+def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
+                      cluster, *, error_ratio, max_cut, split_fraction, over_split: bool,
+                      return_cut: bool, progress: bool, acc: dict):
+    """Per-point searches of the points `idx`, each from its cluster's cut (DESIGN.md §4.4).
+
+    Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
+    call are not padded to the widest cut of the image. Returns per-point arrays for `idx`.
+    """
+    from ._cuts import search
+
+    m = len(idx)
+    out = dict(radiance=np.zeros((m, 3), np.float32), cut_size=np.zeros(m, np.int32),
+               search_steps=np.zeros(m, np.int32), shadow_rays=np.zeros(m, np.int32),
+               error_bound=np.zeros(m, np.float32), over_split=np.zeros(m, np.int32))
+    cut_parts = []
+    if m == 0:
+        return out, cut_parts
+    cid = cluster[idx]
+    size = cuts.size[cid]
+    width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
+    for wdt in np.unique(width):
+        sel = np.nonzero(width == wdt)[0]
+        rows = cuts.cut[cid[sel]]
+        rows = rows[:, :wdt] if rows.shape[1] >= wdt else np.pad(
+            rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+        pts = points.subset(idx[sel])
+        res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
+                     max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
+                     return_cut=over_split or return_cut, progress=progress)
+        _add_stats(acc, res.stats)
+        for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
+            out[k][sel] = getattr(res, k)
+        if over_split:
+            import time
+
+            t0 = time.perf_counter()
+            out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
+                                                      res.radiance, error_ratio)
+            acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
+        if return_cut:
+            cut_parts.append((idx[sel], res.cut))
+    return out, cut_parts
+
+
+def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, cluster, idx,
+                        radiance, error_ratio):
+    """Progressive coarsening after a wave (points `idx` with final estimates `radiance`).
+
+    For each cluster with points in the wave, the parents both of whose children lie in its cut
+    are evaluated at every point of the wave (ordinary bounds); a pair is merged into its parent
+    when the parent met the criterion ``E_parent(x) <= error_ratio * Y(estimate(x))`` at all of
+    them. Returns the new `InitialCuts` (steps: the parent evaluations, added to the cluster) and
+    the number of merges.
+    """
+    from ._radiometry import LUMA
+
+    cid = cluster[idx]
+    order = np.argsort(cid, kind="stable")
+    idx, cid, radiance = idx[order], cid[order], radiance[order]
+    uc, start = np.unique(cid, return_index=True)
+    cand = _sibling_parents(tree, cuts.cut[uc])  # (u, c)
+    if cand.shape[1] == 0 or not np.any(cand >= 0):
+        return cuts, 0
+    pos = np.searchsorted(uc, cid)
+    rows = cand[pos]
+    bound = node_bounds_at(tree, lights, points.subset(idx), materials, rows)
+    thr = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
+    ok = (rows >= 0) & (bound <= thr[:, None])
+    all_ok = np.logical_and.reduceat(ok, start, axis=0)
+    merge = np.where(all_ok, cand, -1)
+    evaluated = np.add.reduceat((rows >= 0).sum(1), start)
+    new_rows = _merge_siblings(tree, cuts.cut[uc], merge)
+    width = max(cuts.cut.shape[1], new_rows.shape[1])
+    cut = np.full((len(cuts.cut), width), -1, np.int32)
+    cut[:, :cuts.cut.shape[1]] = cuts.cut
+    cut[uc] = -1
+    cut[uc, :new_rows.shape[1]] = new_rows
+    size = cuts.size.copy()
+    size[uc] = (new_rows >= 0).sum(1)
+    steps = cuts.steps.copy()
+    steps[uc] += evaluated.astype(np.int32)
+    return InitialCuts(_pack_rows(cut, cut >= 0), size, steps), int((merge >= 0).sum())
+
+
+def _parse_waves(waves) -> tuple[int, ...]:
+    if isinstance(waves, str):
+        waves = [int(w) for w in waves.replace(",", " ").split()]
+    waves = tuple(int(w) for w in waves)
+    if any(w < 1 for w in waves):
+        raise ValueError(f"waves: sizes must be positive, got {waves}")
+    return waves
+
+
+COARSEN_MODES = ("none", "waves")
+
+
+def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, error_ratio: float = 0.02,
+                   max_cut: int = 1000, grid_res: int = 40, angle_deg: float = 10.0,
+                   coarsen: str = "none", waves=(1, 3), split_fraction: float | None = None,
+                   over_split: bool = True, return_cut: bool = False,
+                   progress: bool = False) -> SpatialResult:
+    """The paper's cut search for every shading point (DESIGN.md §4).
+
+    **Arguments:**
+
+    - `tree`, `lights`: the light tree and its lights; `points`: `ShadingPoints` in scan order;
+      `materials`: the scene's `MaterialTable`; `visibility_fn(x, n, light_index) -> bool`: shadow
+      rays (numpy, one batch); `bbox`: the scene's box ``(lo, hi)`` for the grid.
+    - `error_ratio`, `max_cut`: the Lightcuts criterion (DESIGN.md §3).
+    - `grid_res`, `angle_deg`: grid and clustering (§4.1-2).
+    - `coarsen`: ``"none"``, or ``"waves"``: the progressive coarsening of the initial cuts (below).
+    - `waves`: sizes of the waves of each cluster before its last (``(1, 3)``: the
+      representative, then the next 3 points, then the rest).
+    - `split_fraction`: passed to the search (default: the search's).
+    - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
+      more; its time is reported as ``time_over_split_s``).
+    - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
+
+    **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
+    point, which is sequential). The points of every cluster are searched in waves, by their rank
+    in the cluster's scan order; all clusters' points of a wave go through the vectorized search
+    together. After a wave (except the last), for each cluster, every pair of sibling nodes of its
+    cut whose parent met the criterion at *every* point of the wave (ordinary bound at the point,
+    final estimate of the point) is merged into the parent; the next wave starts from the coarser
+    cut. This is the paper's intent -- move the cut towards coarser nodes when points show that it
+    is over-split -- with a decision per wave instead of per point. (Measure 1, raising the
+    threshold when a later point sees a node the representative does not, is applied in full from
+    the start: the representative's threshold already counts every node as visible.) The parent
+    evaluations count as search steps of the cluster.
+
+    **Returns:** a `SpatialResult`. Its `stats`: ``clusters``, ``points_per_cluster_mean``,
+    ``clustering_rounds``, ``initial_cut_size_mean`` and ``initial_cut_steps_mean`` (per cluster),
+    ``initial_cut_steps_total`` (the representatives' searches and the coarsening's parent
+    evaluations), ``coarsen_merges``, times ``time_grid_s``, ``time_clustering_s``,
+    ``time_initial_cuts_s`` (the representatives' searches, all stages), ``time_search_s``,
+    ``time_visibility_s``, ``time_shading_s``, ``compile_s``, ``time_coarsen_s``, ``passes``.
+    """
+    import time
+
+    from ._cuts import SPLIT_FRACTION
+
+    if coarsen not in COARSEN_MODES:
+        raise ValueError(f"coarsen: expected one of {COARSEN_MODES}, got {coarsen!r}")
+    sf = SPLIT_FRACTION if split_fraction is None else float(split_fraction)
+    n = len(points)
+    stats: dict = {}
+    t0 = time.perf_counter()
+    grid = make_grid(bbox, grid_res)
+    cell = grid.cell_of(points.position)
+    t1 = time.perf_counter()
+    clustering = cluster_points(cell, points.normal, points.material, angle_deg)
+    t2 = time.perf_counter()
+    stats.update(time_grid_s=t1 - t0, time_clustering_s=t2 - t1)
+    # rank of every point inside its cluster (scan order)
+    order = np.argsort(clustering.cluster, kind="stable")
+    first = np.concatenate([[0], np.cumsum(clustering.size)[:-1]]).astype(np.int64)
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n) - first[clustering.cluster[order]]
+    if coarsen == "waves":
+        bounds = np.cumsum((0,) + _parse_waves(waves))
+        wave = np.searchsorted(bounds, rank, side="right") - 1
+    else:
+        wave = np.zeros(n, np.int64)
+    # initial cuts at the representatives
+    acc: dict = {}
+    if clustering.num_clusters:
+        initial, st = initial_cuts(tree, lights, points, materials, grid, clustering,
+                                   error_ratio=error_ratio, max_cut=max_cut, split_fraction=sf,
+                                   progress=progress)
+    else:
+        initial = InitialCuts(np.full((0, 1), -1, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32))
+        st = {}
+    _add_stats(acc, st, "initial_")
+    t3 = time.perf_counter()
+    stats["time_initial_cuts_s"] = t3 - t2
+    out = dict(radiance=np.zeros((n, 3), np.float32), cut_size=np.zeros(n, np.int32),
+               search_steps=np.zeros(n, np.int32), shadow_rays=np.zeros(n, np.int32),
+               error_bound=np.zeros(n, np.float32), over_split=np.zeros(n, np.int32))
+    cuts = initial
+    used = []
+    cut_parts: list = []
+    merges = 0
+    t_coarsen = 0.0
+    for w in range(int(wave.max()) + 1 if n else 0):
+        idx = np.nonzero(wave == w)[0]
+        used.append(cuts)
+        res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts,
+                                       clustering.cluster, error_ratio=error_ratio, max_cut=max_cut,
+                                       split_fraction=sf, over_split=over_split,
+                                       return_cut=return_cut, progress=progress, acc=acc)
+        cut_parts += parts
+        for k, v in res.items():
+            out[k][idx] = v
+        if w < int(wave.max()):
+            tc = time.perf_counter()
+            cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts, clustering.cluster,
+                                          idx, res["radiance"], error_ratio)
+            merges += k
+            t_coarsen += time.perf_counter() - tc
+    cl_steps = cuts.steps if used else initial.steps
+    stats.update(acc)
+    stats.update(
+        clusters=clustering.num_clusters,
+        points_per_cluster_mean=float(n / max(clustering.num_clusters, 1)),
+        clustering_rounds=int(clustering.rounds),
+        initial_cut_size_mean=float(initial.size.mean()) if len(initial.size) else 0.0,
+        initial_cut_steps_mean=float(cl_steps.mean()) if len(cl_steps) else 0.0,
+        initial_cut_steps_total=int(cl_steps.sum()),
+        coarsen=coarsen,
+        coarsen_merges=int(merges),
+        time_coarsen_s=t_coarsen,
+        grid_cells=int(grid.num_cells),
+        grid_shape="x".join(map(str, grid.shape)),
+    )
+    stats["time_search_s"] = stats.get("time_search_s", 0.0)
+    stats["time_visibility_s"] = stats.get("time_visibility_s", 0.0)
+    stats["shadow_rays"] = int(out["shadow_rays"].sum())
+    final_cut = None
+    if return_cut:
+        width = max([c.shape[1] for _, c in cut_parts] + [1])
+        final_cut = np.full((n, width), -1, np.int32)
+        for ids, c in cut_parts:
+            final_cut[ids, :c.shape[1]] = c
+    return SpatialResult(radiance=out["radiance"], cut_size=out["cut_size"],
+                         search_steps=out["search_steps"], shadow_rays=out["shadow_rays"],
+                         error_bound=out["error_bound"],
+                         over_split=out["over_split"] if over_split else None,
+                         cluster=clustering.cluster, wave=wave, grid=grid, clustering=clustering,
+                         initial=initial, cuts_used=used, stats=stats, cut=final_cut)
+
+
+def render_spatial(ctx):
+    """`method="spatial"` of `jaxcuts.render` (DESIGN.md §4): `spatial_search` over the hit points.
+
+    Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
+    `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
+    `coarsen` (``"none"`` | ``"waves"``), `waves`, `split_fraction`, `count_over_split` (default
+    True).
+
+    Per-point maps: `cut_size`, `search_steps` (the point's own steps **plus** its share of its
+    cluster's initial-cut steps, ``steps(cluster) / size(cluster)``: so ``search_steps_mean`` is
+    the total work per point, comparable with Lightcuts'), `search_steps_points` (the point's own
+    steps only: ``search_steps_points_mean``), `shadow_rays`, `error_bound`, `over_split`,
+    `cluster` (its mean in the stats means nothing).
+    """
+    import time
+
+    from ._render import MethodOutput
+    from ._tree import tree_for
+
+    scene = ctx.scene
+    opts = ctx.options
+    t0 = time.perf_counter()
+    tree = tree_for(scene, int(opts.get("seed", 0)))
+    t_tree = time.perf_counter() - t0
+    lights = scene.lights
+    tracer = ctx.tracer
+
+    def visibility(x, n, li):
+        return tracer.visible(x, n, lights, li)
+
+    res = spatial_search(tree, lights, ctx.points, scene.material_table, visibility, scene.bbox,
+                         error_ratio=float(opts.get("error_ratio", 0.02)),
+                         max_cut=int(opts.get("max_cut", 1000)),
+                         grid_res=int(opts.get("grid_res", 40)),
+                         angle_deg=float(opts.get("angle_deg", 10.0)),
+                         coarsen=str(opts.get("coarsen", DEFAULT_COARSEN)),
+                         waves=opts.get("waves", (1, 3)),
+                         split_fraction=opts.get("split_fraction"),
+                         over_split=bool(opts.get("count_over_split", True)),
+                         progress=ctx.progress)
+    cl = res.clustering
+    final_steps = res.cuts_used[-1].steps if res.cuts_used else res.initial.steps
+    share = (final_steps / np.maximum(cl.size, 1))[res.cluster] if cl.num_clusters else 0.0
+    per_point = dict(cut_size=res.cut_size, search_steps=res.search_steps + share,
+                     search_steps_points=res.search_steps, shadow_rays=res.shadow_rays,
+                     error_bound=res.error_bound, cluster=res.cluster.astype(np.float32))
+    if res.over_split is not None:
+        per_point["over_split"] = res.over_split
+    stats = dict(res.stats)
+    stats["time_tree_s"] = t_tree
+    stats["tree_nodes"] = int(tree.num_nodes)
+    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats)
+
+
+DEFAULT_COARSEN = "none"

@@ -1,0 +1,287 @@
+"""Tests of the paper's method (DESIGN.md §4): grid, clustering, initial cuts, per-point cuts."""
+
+import numpy as np
+import pytest
+
+import jaxcuts as jc
+from jaxcuts._spatial import (cluster_image, cluster_points, cluster_points_sequential,
+                              make_grid)
+from helpers import quad
+
+# --------------------------------------------------------------------------------------------
+# Grid
+# --------------------------------------------------------------------------------------------
+
+
+def test_grid_is_cubic_with_grid_res_cells_on_the_longest_side():
+    g = make_grid((np.array([-1.0, 0.0, 2.0]), np.array([3.0, 1.0, 2.5])), 40)
+    assert g.cell_size == pytest.approx(0.1, rel=1e-12)
+    assert g.shape == (40, 10, 5)
+    pts = np.array([[-1.0, 0.0, 2.0], [3.0, 1.0, 2.5], [1.05, 0.55, 2.26]])
+    q = g.cell_coords(pts)
+    np.testing.assert_array_equal(q, [[0, 0, 0], [39, 9, 4], [20, 5, 2]])
+    flat = g.cell_of(pts)
+    np.testing.assert_array_equal(g.unflatten(flat), q)
+    corners = g.corners(flat[2:])
+    assert corners.shape == (1, 8, 3)
+    np.testing.assert_allclose(corners[0].min(0), [1.0, 0.5, 2.2], atol=1e-12)
+    np.testing.assert_allclose(corners[0].max(0), [1.1, 0.6, 2.3], atol=1e-12)
+    # every point lies inside (or on) its cell
+    rng = np.random.default_rng(1)
+    p = rng.uniform([-1, 0, 2], [3, 1, 2.5], (500, 3))
+    lo, hi = g.cell_bounds(g.cell_of(p))
+    assert np.all(p >= lo - 1e-12) and np.all(p <= hi + 1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Clustering == the online algorithm
+# --------------------------------------------------------------------------------------------
+
+
+def _adversarial(rng, n):
+    """Points in few cells whose normals sit on both sides of the 10-degree threshold."""
+    cells = rng.integers(0, int(rng.integers(1, 6)), n) * 7
+    base = rng.normal(size=(3, 3))
+    base /= np.linalg.norm(base, axis=1, keepdims=True)
+    pick = base[rng.integers(0, 3, n)]
+    # rotate by angles around the threshold (9.9 .. 10.1 degrees) or far away, around random axes
+    ang = np.radians(np.where(rng.random(n) < 0.6, rng.uniform(0, 20, n), rng.uniform(9.99, 10.01, n)))
+    axis = np.cross(pick, rng.normal(size=(n, 3)))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    nrm = pick * np.cos(ang)[:, None] + np.cross(axis, pick) * np.sin(ang)[:, None]
+    dup = rng.random(n) < 0.2  # exact duplicates of earlier normals
+    src = rng.integers(0, np.maximum(np.arange(n), 1))
+    nrm[dup] = nrm[src[dup]]
+    mat = rng.integers(0, int(rng.integers(1, 4)), n)
+    return cells, nrm.astype(np.float32), mat
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_vectorized_clustering_equals_online_on_adversarial_points(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 1500))
+    cells, nrm, mat = _adversarial(rng, n)
+    angle = 10.0 if seed % 2 == 0 else float(rng.uniform(0, 90))
+    got = cluster_points(cells, nrm, mat, angle)
+    want = cluster_points_sequential(cells, nrm, mat, angle)
+    np.testing.assert_array_equal(got.cluster, want)
+    # bookkeeping of the result
+    assert got.num_clusters == int(want.max()) + 1
+    np.testing.assert_array_equal(got.cluster[got.representative], np.arange(got.num_clusters))
+    np.testing.assert_array_equal(got.size, np.bincount(want))
+    np.testing.assert_array_equal(got.cell, cells[got.representative])
+    assert np.all(np.diff(got.representative) > 0)
+
+
+def test_clustering_corner_cases():
+    # one point; all identical; angle 0 with identical normals; materials split clusters
+    one = cluster_points([3], [[0, 0, 1]], [0])
+    assert one.num_clusters == 1 and one.rounds == 1
+    n = np.tile([[0.0, 0.0, 1.0]], (5, 1))
+    same = cluster_points(np.zeros(5), n, np.zeros(5), 0.0)
+    np.testing.assert_array_equal(same.cluster, 0)
+    mats = cluster_points(np.zeros(5), n, [0, 1, 0, 1, 2], 10.0)
+    np.testing.assert_array_equal(mats.cluster, [0, 1, 0, 1, 2])
+    empty = cluster_points(np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int))
+    assert empty.num_clusters == 0
+
+
+def _small_scene(size=48):
+    """A floor, a ball and a box under a few lights, seen obliquely (curved + flat surfaces)."""
+    import trimesh
+
+    fv, ff = quad((0, 0, 0), 2.0)
+    sph = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    sph.apply_translation((-0.5, 0.6, 0.2))
+    box = trimesh.creation.box(extents=(0.6, 0.8, 0.6))
+    box.apply_translation((0.7, 0.4, -0.4))
+    meshes = [
+        jc.Mesh(fv, ff, material=jc.Diffuse((0.6, 0.6, 0.6)), name="floor"),
+        jc.Mesh(sph.vertices, sph.faces, material=jc.Diffuse((0.7, 0.3, 0.2)),
+                normals=sph.vertex_normals, name="ball"),
+        jc.Mesh(box.vertices, box.faces, material=jc.Diffuse((0.2, 0.4, 0.7)), name="box"),
+    ]
+    rng = np.random.default_rng(3)
+    m = 300
+    pos = np.column_stack([rng.uniform(-0.6, 0.6, m), np.full(m, 2.5), rng.uniform(-0.6, 0.6, m)])
+    lights = jc.Lights.concat([
+        jc.Lights.oriented(pos, np.tile([0, -1, 0], (m, 1)), np.full((m, 3), 6.0 / m)),
+        jc.Lights.omni([[1.5, 1.5, 1.5], [-1.5, 1.0, 1.0]], [[0.4, 0.3, 0.3], [0.2, 0.2, 0.3]]),
+    ])
+    cam = jc.Camera(eye=(2.5, 2.2, 3.0), target=(0, 0.4, 0), fov_deg=45, width=size, height=size)
+    return jc.Scene(meshes=meshes, lights=lights, camera=cam, name="small")
+
+
+def test_vectorized_clustering_equals_online_on_gbuffer_points():
+    from jaxcuts._render import gbuffer
+
+    scene = _small_scene(64)
+    _, pts, hit, _ = gbuffer(scene)
+    pts = pts.subset(np.nonzero(hit)[0])
+    for grid_res, angle in ((40, 10.0), (8, 25.0), (80, 3.0)):
+        cells = make_grid(scene.bbox, grid_res).cell_of(pts.position)
+        got = cluster_points(cells, pts.normal, pts.material, angle)
+        want = cluster_points_sequential(cells, pts.normal, pts.material, angle)
+        np.testing.assert_array_equal(got.cluster, want)
+        assert 1 < got.num_clusters < len(pts)
+
+
+def test_cluster_image_colours_clusters_and_draws_cells():
+    from jaxcuts._render import gbuffer
+
+    scene = _small_scene(40)
+    gb, _, _, _ = gbuffer(scene)
+    grid = make_grid(scene.bbox, 8)
+    img = cluster_image(gb, grid, 10.0)
+    assert img.shape == (40, 40, 3) and img.dtype == np.uint8
+    black = np.all(img == 0, axis=2)
+    assert 0 < black.sum() < 0.5 * gb.hit.sum()  # grid lines, but not everywhere
+    assert np.all(img[~gb.hit] == 255)
+    assert len(np.unique(img[gb.hit & ~black].reshape(-1, 3), axis=0)) > 5
+
+
+# --------------------------------------------------------------------------------------------
+# Initial cuts and per-point cuts
+# --------------------------------------------------------------------------------------------
+
+
+def _covers_each_light_once(tree, nodes) -> bool:
+    nodes = [int(c) for c in nodes if c >= 0]
+    lights = np.concatenate([tree.lights_of(c) for c in nodes]) if nodes else np.zeros(0, int)
+    return np.array_equal(np.sort(lights), np.arange(tree.num_lights))
+
+
+@pytest.fixture(scope="module")
+def small_run():
+    """A spatial search on the small scene with big cells (many points per cluster)."""
+    from jaxcuts._render import gbuffer
+    from jaxcuts._spatial import spatial_search
+    from jaxcuts._tree import tree_for
+
+    scene = _small_scene(48)
+    _, pts, hit, _ = gbuffer(scene)
+    pts = pts.subset(np.nonzero(hit)[0])
+    tree = tree_for(scene, 0)
+    tracer = scene.cache["embree"]
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+    return scene, pts, tree, vis, res
+
+
+def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run):
+    import jax.numpy as jnp
+
+    from jaxcuts._bounds import PointData
+    from jaxcuts._cuts import evaluate_nodes, tree_arrays
+    from jaxcuts._spatial import cell_corner_bound
+
+    scene, pts, tree, _, res = small_run
+    cl, init = res.clustering, res.initial
+    assert cl.num_clusters > 10 and len(pts) / cl.num_clusters > 4
+    np.testing.assert_array_equal((init.cut >= 0).sum(1), init.size)
+    for k in range(cl.num_clusters):
+        assert _covers_each_light_once(tree, init.cut[k]), k
+    # formula (4) at the representative, threshold of the unshadowed estimate
+    tarr = tree_arrays(tree, scene.lights)
+    reps = pts.subset(cl.representative)
+    mt = scene.material_table
+    mat = reps.material
+    corners = res.grid.corners(cl.cell).astype(np.float32)
+    pt = PointData(*(jnp.asarray(a)[:, None] for a in (reps.position, reps.normal, reps.wo,
+                                                       mt.albedo[mat], mt.specular[mat], mt.exponent[mat],
+                                                       corners)))
+    node = jnp.asarray(init.cut)
+    bound, est = evaluate_nodes(tarr, node, pt, jnp.ones(init.cut.shape, bool), cell_corner_bound)
+    bound = np.asarray(bound)
+    thr = 0.02 * np.asarray(jc.luminance(np.asarray(est, np.float64).sum(1)))
+    ok = (bound.max(1) <= thr * (1 + 1e-5)) | (init.size >= 200)
+    assert ok.all()
+    # coarser than the ordinary search at the representative, on average
+    rep_cuts = res.cut_size[cl.representative]
+    assert init.size.mean() < rep_cuts.mean()
+
+
+def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
+    from jaxcuts._radiometry import contribution
+    from jaxcuts._spatial import node_bounds_at
+
+    scene, pts, tree, vis, res = small_run
+    cut = res.cut
+    np.testing.assert_array_equal((cut >= 0).sum(1), res.cut_size)
+    lights = scene.lights
+    mt = scene.material_table
+    rng = np.random.default_rng(0)
+    check = rng.choice(len(pts), size=min(200, len(pts)), replace=False)
+    for i in check:
+        assert _covers_each_light_once(tree, cut[i]), i
+    # bounds of every node of every cut (ordinary bound, leaves 0) against the final threshold
+    bound = node_bounds_at(tree, lights, pts, mt, cut)
+    rows, cols = np.nonzero(cut >= 0)
+    node = cut[rows, cols]
+    rep = tree.rep[node]
+    m = pts.material[rows]
+    v = vis(pts.position[rows], pts.normal[rows], rep)
+    c = np.asarray(contribution(pts.position[rows], pts.normal[rows], pts.wo[rows], mt.albedo[m],
+                                mt.specular[m], mt.exponent[m], lights.kind[rep], lights.position[rep],
+                                lights.normal[rep], tree.intensity[node], v.astype(np.float32)))
+    est = np.zeros((len(pts), 3))
+    np.add.at(est, rows, c)
+    np.testing.assert_allclose(res.radiance, est, rtol=2e-4, atol=1e-7)
+    thr = 0.02 * np.asarray(jc.luminance(est))
+    ok = (bound.max(1) <= thr * (1 + 1e-4) + 1e-12) | (res.cut_size >= 200)
+    assert ok.all(), np.nonzero(~ok)[0][:10]
+    # over-split statistic: non-negative, at most the cut, and present
+    assert np.all(res.over_split >= 0) and np.all(res.over_split <= res.cut_size)
+    # the per-point steps: at least the initial cut's nodes, plus two per split
+    size0 = res.initial.size[res.cluster]
+    assert np.all(res.search_steps >= size0)
+    assert np.all((res.search_steps - size0) % 2 == 0)
+
+
+def test_progressive_coarsening_keeps_valid_cuts(small_run):
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, base = small_run
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, coarsen="waves", waves=(1, 2),
+                         return_cut=True)
+    assert res.wave.max() == 2 and len(res.cuts_used) == 3
+    for cuts in res.cuts_used:
+        for k in range(0, res.clustering.num_clusters, 3):
+            assert _covers_each_light_once(tree, cuts.cut[k])
+        np.testing.assert_array_equal((cuts.cut >= 0).sum(1), cuts.size)
+    # later waves start from cuts no finer than the earlier ones
+    assert np.all(res.cuts_used[2].size <= res.cuts_used[0].size)
+    np.testing.assert_array_equal(res.wave[res.clustering.representative], 0)
+    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
+        jc.luminance(base.radiance), 1e-6)
+    assert float(np.mean(rel)) < 0.01
+
+
+def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir, tmp_path):
+    import os
+
+    from conftest import relative_luminance_error
+    from jaxcuts._loader import load_scene
+    from jaxcuts._spatial import write_cluster_png
+
+    path = os.path.join(scenes_dir, "cornell.toml")
+    if not os.path.exists(path):
+        pytest.skip("scenes/cornell.toml not written yet")
+    scene = load_scene(path)
+    kw = dict(width=64, height=48)
+    exact = jc.render(scene, "exact", **kw)
+    for grid_res in (40, 8):
+        r = jc.render(scene, "spatial", grid_res=grid_res, **kw)
+        err, signed = relative_luminance_error(r.image, exact.image, floor=1e-6)
+        assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, err.mean())
+        s = r.stats
+        assert s["clusters"] >= 1 and s["search_steps_mean"] >= s["search_steps_points_mean"]
+        assert "over_split_mean" in s and s["points_per_cluster_mean"] >= 1
+    assert s["points_per_cluster_mean"] > 5  # grid_res 8: big clusters
+    png = write_cluster_png(tmp_path / "clusters.png", r, scene)
+    assert png.stat().st_size > 0
