@@ -10,7 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+# The shipped scenes live in the repository, not in the installed package: look in ./scenes first
+# (the README runs everything from the repository root), then beside an editable install.
+SCENES_DIRS = (Path.cwd() / "scenes", Path(__file__).resolve().parents[2] / "scenes")
 PAPER_SCENES = ("temple", "conference", "hall")
 
 
@@ -19,10 +21,12 @@ def scene_path(name: str) -> Path:
     p = Path(name)
     if p.suffix == ".toml" and p.exists():
         return p
-    cand = SCENES_DIR / f"{name}.toml"
-    if not cand.exists():
-        raise SystemExit(f"jaxcuts bench: no scene {name!r} (looked for {cand})")
-    return cand
+    for d in SCENES_DIRS:
+        cand = d / f"{name}.toml"
+        if cand.exists():
+            return cand
+    raise SystemExit(f"jaxcuts bench: no scene {name!r} (looked in {', '.join(map(str, SCENES_DIRS))}; "
+                     f"run from the repository root or pass a path)")
 
 
 def parser(prog: str, description: str) -> argparse.ArgumentParser:
