@@ -45,6 +45,13 @@ plus the selection's temporaries (about as much), whatever the capacity (``B = 1
 points (`k`: width of the initial frontier, padded to a power of two) so that the initial frontiers
 stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
 
+*Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
+of their filled slots only (`_evaluate_pairs`): padding slots cost neither a ray nor a kernel
+lane. With ``return_cut=True`` the finished frontiers are kept as blocks (node ids and the
+visibility of their representatives) and assembled into ``(n, max cut)`` arrays at the end
+(`CutResult.cut`, `CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits
+of nodes still in their initial-frontier slot (`CutResult.unsplit`).
+
 **The reference** (`heap_cut`) is Walter's sequential max-heap algorithm, one point at a time,
 with the same bound and estimate functions (called on single nodes), for tests.
 
@@ -75,6 +82,10 @@ SPLIT_FRACTION = 0.5
 _MIN_PAIRS = 256
 PAIR_CALL = 1 << 14
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
+# Trace a pass's shadow rays on a background thread while the kernels evaluate the children.
+# Off by default: on the 2-core development machine Embree's and XLA's threads then compete for
+# the same cores and the render was ~5 % slower (same image); worth trying with 4+ cores.
+OVERLAP_RAYS = False
 
 
 # --------------------------------------------------------------------------------------------
@@ -357,15 +368,12 @@ def _admit(pool: Pool, row, point, extra):
 
 
 @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
-def _evaluate_frontier(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
-                       oriented: bool):
-    """Bounds ``(P, K)`` and estimates ``(P, K, 3)`` of initial frontiers `node` ``(P, K)`` at
-    packed points ``(P, 16)``."""
-    p, k = node.shape
-    bnd, est = _evaluate_flat(tree, node.reshape(-1), jnp.repeat(point, k, axis=0),
-                              jnp.repeat(extra, k, axis=0), vis.reshape(-1), bound_fn, glossy,
-                              oriented)
-    return bnd.reshape(p, k), est.reshape(p, k, 3)
+def _evaluate_pairs(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
+                    oriented: bool):
+    """Bounds ``(K,)`` and estimates ``(K, 3)`` of flat (point, node) pairs: `node` ``(K,)``,
+    packed `point` rows ``(K, 16)``, `extra` ``(K, ...)``, `vis` ``(K,)`` (the initial frontiers:
+    only their filled slots)."""
+    return _evaluate_flat(tree, node, point, extra, vis, bound_fn, glossy, oriented)
 
 
 # --------------------------------------------------------------------------------------------
@@ -382,8 +390,14 @@ class CutResult:
     - `error_bound` (n,) float32: sum of the cut nodes' error bounds (luminance), a certified upper
       bound of ``|Y(radiance) - Y(exact)|`` when visibility was traced and `bound_fn` is the default.
     - `cut` (n, w) int32 node ids padded with -1 (``return_cut=True``), else None.
+    - `cut_visible` (n, w) bool (``return_cut=True``): the visibility of each cut node's
+      representative at the point, as the search traced it (True where `use_visibility` is False;
+      False in the padding), else None.
+    - `unsplit` (n,) int32 (``count_unsplit=True``): how many nodes of the point's initial frontier
+      are still in its final cut (never split; the roots when no frontier was given), else None.
     - `stats`: ``time_search_s`` (JAX kernels: selection, evaluation of bounds and estimates),
-      ``time_visibility_s`` (`visibility_fn`), ``time_shading_s`` (summing the cut estimates into
+      ``time_visibility_s`` (`visibility_fn`; with `OVERLAP_RAYS` only the time spent waiting for
+      it), ``time_shading_s`` (summing the cut estimates into
       radiance: the estimates themselves are computed with the bounds, in the same kernels),
       ``time_overhead_s`` (host bookkeeping: compaction, mirrors, queues), ``compile_s`` (calls
       that compiled), ``passes``, ``shadow_rays``, ``points``, ``capacities``.
@@ -396,6 +410,8 @@ class CutResult:
     error_bound: np.ndarray
     cut: np.ndarray | None
     stats: dict
+    cut_visible: np.ndarray | None = None
+    unsplit: np.ndarray | None = None
 
 
 class _Clock:
@@ -509,14 +525,51 @@ class _Search:
         self.steps = np.zeros(n, np.int32)
         self.rays = np.zeros(n, np.int32)
         self.error_bound = np.zeros(n, np.float32)
-        self.cuts: dict[int, np.ndarray] = {}
+        self.cut_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.unsplit: np.ndarray | None = None  # (n,) when counting (see `search`)
+        self.initial: np.ndarray | None = None  # (chunk, kpad) initial frontiers, slot order
+        self.chunk0 = 0  # first point of the chunk `initial` belongs to
         self.passes = 0
+        self._executor = None
+        self._ones: dict[int, jnp.ndarray] = {}
 
     def visible(self, pid, light):
         t0 = time.perf_counter()
         v = np.asarray(self.vis_fn(self.pos[pid], self.nrm[pid], light), bool)
         self.clock.t["visibility"] += time.perf_counter() - t0
         return v
+
+    def visible_async(self, pid, light):
+        """`visible` on a background thread when `OVERLAP_RAYS` (else now): returns a future
+        (see `wait_visible`)."""
+        if not OVERLAP_RAYS:
+            from concurrent.futures import Future
+            fut = Future()
+            fut.set_result(self.visible(pid, light))
+            return fut
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="jaxcuts-rays")
+        x, n = self.pos[pid], self.nrm[pid]
+        return self._executor.submit(lambda: np.asarray(self.vis_fn(x, n, light), bool))
+
+    def wait_visible(self, fut):
+        """The result of `visible_async`; the time spent waiting counts as visibility."""
+        t0 = time.perf_counter()
+        v = fut.result()
+        self.clock.t["visibility"] += time.perf_counter() - t0
+        return v
+
+    def all_visible(self, size: int):
+        v = self._ones.get(size)
+        if v is None:
+            v = self._ones[size] = jnp.ones((size, 2), bool)
+        return v
+
+    def close(self):
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
 
     def ensure_pool(self, rows: int):
         if self.pool is None or self.pool.point.shape[0] < rows:
@@ -570,9 +623,8 @@ class _Rows:
         s.cut_size[p] = self.count[r]
         s.steps[p] = self.steps[r]
         s.rays[p] = self.rays[r]
-        if s.return_cut:
-            for i, pp in enumerate(p):
-                s.cuts[int(pp)] = self.node[r[i], :self.count[r[i]]].copy()
+        if s.return_cut:  # one block per call, assembled in `search` (no per-point loop)
+            s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1), self.vis[r, :w] & valid))
         if s.bar is not None:
             s.bar.update(len(r))
         s.clock.t["shading"] += time.perf_counter() - t0
@@ -582,11 +634,11 @@ class _Rows:
         self.count[r] = 0
 
 
-def _pair_chunks(m: int):
-    """Split `m` pairs into kernel calls of a few static sizes: `PAIR_CALL` pairs at most, a
-    remainder of up to 4 calls of `PAIR_CALL / 8`, or one call of `_MIN_PAIRS` (few compiled
-    variants, padding waste below `PAIR_CALL / 8` per call group). Yields ``(start, stop, size)``."""
-    big, mid = PAIR_CALL, PAIR_CALL // 8
+def _pair_chunks(m: int, big: int = PAIR_CALL):
+    """Split `m` pairs into kernel calls of a few static sizes: `big` pairs at most, a
+    remainder of up to 4 calls of `big / 8`, or one call of `_MIN_PAIRS` (few compiled
+    variants, padding waste below `big / 8` per call group). Yields ``(start, stop, size)``."""
+    mid = big // 8
     a = 0
     while m - a >= big or (m - a > 4 * mid):
         yield a, min(m, a + big), big
@@ -681,9 +733,18 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
             keep = np.where(same, lc, rc)
             new = np.where(same, rc, lc)
             pid = h.pid[pb]
-            vis_new = s.visible(pid, s.rep[new]) if s.use_visibility else np.ones(m, bool)
+            if s.unsplit is not None:  # splits of a node still in its initial-frontier slot
+                slot = src - pb * cap
+                k_init = s.initial.shape[1]
+                orig = slot < k_init
+                orig[orig] = s.initial[pid[orig] - s.chunk0, slot[orig]] == parent[orig]
+                np.subtract.at(s.unsplit, pid[orig], 1)
+            # the shadow rays run in the background (Embree releases the GIL) while the kernels
+            # evaluate the children as visible; the invisible estimates are zeroed afterwards
+            # (exactly what the kernel gives for V = 0: its estimate is linear in V)
+            fut = s.visible_async(pid, s.rep[new]) if s.use_visibility else None
             children = np.stack([keep, new], axis=1).astype(np.int32)
-            vis2 = np.stack([h.vis_f[src], vis_new], axis=1)
+            vis_keep = h.vis_f[src]
             est = np.empty((m, 2, 3), np.float32)
             bnd = np.empty((m, 2), np.float32)
             # diffuse points take the kernel without the glossy lobe (several times cheaper)
@@ -699,12 +760,15 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                     part = slice(a, e) if sub is None else sub[a:e]
                     bb, ee = clock.jax(
                         _apply, s.pool, s.tarr, _pad_rows(pb[part].astype(np.int32), size),
-                        _pad_rows(children[part], size), _pad_rows(vis2[part], size, True),
+                        _pad_rows(children[part], size), s.all_visible(size),
                         bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented)
                     est[part] = np.asarray(ee)[:e - a]
                     bnd[part] = np.asarray(bb)[:e - a]
                 if sub is None:
                     break
+            vis_new = s.wait_visible(fut) if fut is not None else np.ones(m, bool)
+            est[~vis_keep, 0] = 0.0
+            est[~vis_new, 1] = 0.0
             e_parent = h.est_f[src].astype(np.float64)
             h.node_f[src] = keep
             h.node_f[dst] = new
@@ -735,7 +799,7 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
 def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
            max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
            point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
-           progress: bool = False) -> CutResult:
+           progress: bool = False, count_unsplit: bool = False) -> CutResult:
     """Find the lightcut of every shading point (the vectorized search of the module docstring).
 
     **Arguments:**
@@ -754,7 +818,10 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
       (JAX, broadcasting, luminance; pass a module-level function so that it is not recompiled);
       `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
     - `use_visibility`: False counts every node as visible and traces no ray.
-    - `return_cut`: also return the final cuts.
+    - `return_cut`: also return the final cuts (`CutResult.cut`) and the visibility of each cut
+      node's representative (`CutResult.cut_visible`).
+    - `count_unsplit`: also return, per point, the number of initial-frontier nodes that were
+      never split (`CutResult.unsplit`; over-split accounting of restricted searches).
     - `split_fraction`: a pass splits the slots whose bound exceeds the threshold and
       ``split_fraction`` times the point's largest bound (1: the heap's order, one node per pass in
       general; 0: every slot over the threshold).
@@ -797,6 +864,8 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
     s = _Search(tree, tarr, materials, pts, extra, visibility_fn, clock, error_ratio, max_cut,
                 split_fraction, bound_fn, use_visibility, return_cut, bar)
     rep = s.rep
+    if count_unsplit:
+        s.unsplit = np.zeros(npts, np.int32)
     chunk = max(1024, CHUNK_SLOTS // kpad)
     for c0 in range(0, npts, chunk):
         c1 = min(npts, c0 + chunk)
@@ -818,18 +887,24 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
         if use_visibility and len(pi):
             v0[pi, pj] = s.visible(pid[pi], rep[fr[pi, pj]])
         rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
-        tile = min(_pow2(nc, 64), max(64, _pow2_floor(CHUNK_SLOTS // 16 // kpad)))
+        if s.unsplit is not None:
+            s.unsplit[c0:c1] = cnt0
+            s.initial, s.chunk0 = fr, c0
+        # only the slots holding a node are evaluated (flat pairs, as in the passes)
         b0 = np.zeros((nc, kpad), np.float32)
         e0 = np.zeros((nc, kpad, 3), np.float32)
-        for t0 in range(0, nc, tile):
-            t1 = min(nc, t0 + tile)
-            sl = pid[t0:t1]
-            bb, ee = clock.jax(_evaluate_frontier, tarr, _pad_rows(fr[t0:t1], tile, -1),
-                               _pad_rows(s.point[sl], tile), _pad_rows(extra[sl], tile),
-                               _pad_rows(v0[t0:t1], tile, True), bound_fn=bound_fn,
+        flat = pi * kpad + pj
+        node0 = fr.reshape(-1)[flat]
+        vis0 = v0.reshape(-1)[flat]
+        b0f, e0f = b0.reshape(-1), e0.reshape(-1, 3)
+        for a, e, size in _pair_chunks(len(pi), 2 * PAIR_CALL):
+            sl = pid[pi[a:e]]
+            bb, ee = clock.jax(_evaluate_pairs, tarr, _pad_rows(node0[a:e], size, -1),
+                               _pad_rows(s.point[sl], size), _pad_rows(extra[sl], size),
+                               _pad_rows(vis0[a:e], size, True), bound_fn=bound_fn,
                                glossy=s.glossy, oriented=s.oriented)
-            b0[t0:t1] = np.asarray(bb)[:t1 - t0]
-            e0[t0:t1] = np.asarray(ee)[:t1 - t0]
+            b0f[flat[a:e]] = np.asarray(bb)[:e - a]
+            e0f[flat[a:e]] = np.asarray(ee)[:e - a]
         q = _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
         # ---- the capacity levels ---------------------------------------------------------
         for li, cap in enumerate(caps):
@@ -837,15 +912,19 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
                 break
             q = _level(s, q, cap, li == len(caps) - 1)
         assert q is None, "points left over after the last capacity level"
+    s.close()
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
-    cut = None
+    cut = cut_visible = None
     if return_cut:
         width = int(s.cut_size.max()) if npts else 0
         cut = np.full((npts, max(width, 1)), -1, np.int32)
-        for p, row in s.cuts.items():
-            cut[p, :len(row)] = row
+        cut_visible = np.zeros((npts, max(width, 1)), bool)
+        for p, nodes, vis in s.cut_parts:
+            cut[p, :nodes.shape[1]] = nodes
+            cut_visible[p, :vis.shape[1]] = vis
+        s.cut_parts.clear()
     clock.t["shading"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start
     t = clock.t
@@ -854,8 +933,8 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
                  time_overhead_s=max(0.0, total - sum(t.values())), time_cuts_total_s=total,
                  passes=int(s.passes), shadow_rays=int(s.rays.sum()), points=int(npts),
                  capacities=",".join(map(str, caps)))
-    return CutResult(s.radiance, s.cut_size, s.steps, s.rays, s.error_bound, cut, stats)
-    return tuple(np.asarray(a)[:k] for a in out)
+    return CutResult(s.radiance, s.cut_size, s.steps, s.rays, s.error_bound, cut, stats,
+                     cut_visible=cut_visible, unsplit=s.unsplit)
 
 
 # --------------------------------------------------------------------------------------------
@@ -884,7 +963,7 @@ def _material_params(material, materials=None):
 
 def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error_ratio: float = 0.02,
              max_cut: int = 1000, materials=None, initial_cut=None, bound_fn=None,
-             use_visibility: bool = True) -> dict:
+             use_visibility: bool = True, point_extra=None) -> dict:
     """The lightcut of one shading point by Walter's max-heap refinement (Lightcuts §4).
 
     Start from the roots (or `initial_cut`); repeatedly pop the node of largest error bound and
@@ -896,7 +975,9 @@ def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error
 
     **Arguments:** `x`, `n`, `wo` (3,); `material`: a `Diffuse`/`BlinnPhong`, an
     ``(albedo, specular, exponent)`` triple, or a material id with `materials` (a `MaterialTable`);
-    `visibility_fn(x (k,3), n (k,3), light_index (k,)) -> bool (k,)`.
+    `visibility_fn(x (k,3), n (k,3), light_index (k,)) -> bool (k,)`; `point_extra`: this
+    point's row of the `point_extra` of `search` (its `pt.extra` for `bound_fn`; default a (1,)
+    zero, as `search` gives).
 
     **Returns:** a dict with `radiance` (3,), `cut` (node ids), `cut_size`, `search_steps`,
     `shadow_rays`, `error_bound` (sum of the cut's bounds, luminance).
@@ -904,7 +985,8 @@ def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error
     tarr = tree_arrays(tree, lights)
     alb, spec, expo = _material_params(material, materials)
     pt = PointData(jnp.asarray(x, jnp.float32), jnp.asarray(n, jnp.float32), jnp.asarray(wo, jnp.float32),
-                   jnp.asarray(alb), jnp.asarray(spec), jnp.float32(expo), jnp.zeros(1, jnp.float32))
+                   jnp.asarray(alb), jnp.asarray(spec), jnp.float32(expo),
+                   jnp.zeros(1, jnp.float32) if point_extra is None else jnp.asarray(point_extra))
     xs = np.asarray(x, np.float32)[None]
     ns = np.asarray(n, np.float32)[None]
     rep = np.asarray(tree.rep)
@@ -972,8 +1054,14 @@ def render_lightcuts(ctx):
     Uses the scene's cached light tree (``tree_for(scene, seed)``), the vectorized `search` with
     Embree visibility, and returns the radiance, the per-point `cut_size`, `search_steps`,
     `shadow_rays`, `error_bound` (luminance) and the stage times.
+
+    Option ``keep_cuts`` (default False; ``render(..., keep_cuts=True)``): also return the final
+    cuts as a `jaxcuts._render.CutSet` (node ids and the visibility the search traced, ``(n, K)``
+    with ``K`` the largest cut: about ``5 n K`` bytes, 1.5 GB for 640x480 with cuts of up to 1000
+    nodes), so that `jaxcuts.shading_function` needs no second search. Without it,
+    `shading_function` repeats the (deterministic) search to recover them.
     """
-    from ._render import MethodOutput
+    from ._render import CutSet, MethodOutput
     from ._tree import tree_for
 
     scene = ctx.scene
@@ -983,6 +1071,7 @@ def render_lightcuts(ctx):
     t_tree = time.perf_counter() - t0
     lights = scene.lights
     tracer = ctx.tracer
+    keep = bool(opts.get("keep_cuts", False))
 
     def visibility(x, n, li):
         return tracer.visible(x, n, lights, li)
@@ -990,10 +1079,13 @@ def render_lightcuts(ctx):
     res = search(tree, lights, ctx.points, scene.material_table, visibility,
                  error_ratio=float(opts.get("error_ratio", 0.02)), max_cut=int(opts.get("max_cut", 1000)),
                  split_fraction=float(opts.get("split_fraction", SPLIT_FRACTION)),
-                 progress=ctx.progress)
+                 progress=ctx.progress, return_cut=keep)
     stats = dict(res.stats)
     stats["time_tree_s"] = t_tree
     stats["tree_nodes"] = int(tree.num_nodes)
     per_point = dict(cut_size=res.cut_size, search_steps=res.search_steps,
                      shadow_rays=res.shadow_rays, error_bound=res.error_bound)
-    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats)
+    cuts = None
+    if keep:
+        cuts = CutSet(points=ctx.points, nodes=res.cut, visible=res.cut_visible, tree=tree)
+    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, cuts=cuts)

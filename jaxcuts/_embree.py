@@ -119,12 +119,16 @@ class Tracer:
         return Hits(t, prim, u, v)
 
     def occluded(self, origins: np.ndarray, directions: np.ndarray, tmax: np.ndarray) -> np.ndarray:
-        """`True` where something blocks the ray within `(0, tmax)`; `tmax` may be `inf`."""
-        o = np.array(origins, np.float32, order="C")  # embreex needs writeable buffers
-        d = np.array(directions, np.float32, order="C")
+        """`True` where something blocks the ray within `(0, tmax)`; `tmax` may be `inf`.
+
+        float32 C-contiguous writeable inputs are used as they are (no copy)."""
+        o = np.require(origins, np.float32, ["C", "W"])  # embreex needs writeable buffers
+        d = np.require(directions, np.float32, ["C", "W"])
         n = len(o)
-        tm = np.empty(n, np.float32)
-        tm[:] = tmax
+        tm = np.asarray(tmax, np.float32)
+        if tm.shape != (n,):
+            tm = np.broadcast_to(tm, (n,))
+        tm = np.require(tm, np.float32, ["C", "W"])
         out = np.empty(n, bool)
 
         def run(a, b):
@@ -166,24 +170,43 @@ class Tracer:
 
     def shadow_rays(self, x: np.ndarray, n: np.ndarray, kind: np.ndarray, lpos: np.ndarray,
                     lnormal: np.ndarray):
-        """Shadow-ray origins, unit directions and lengths from points to lights (DESIGN.md §1)."""
-        x = np.asarray(x, np.float32)
-        origin = x + self.eps * np.asarray(n, np.float32)
-        to = np.asarray(lpos, np.float32) - origin
-        dist = np.linalg.norm(to, axis=1)
+        """Shadow-ray origins, unit directions and lengths from points to lights (DESIGN.md §1).
+
+        float32 throughout, with in-place updates (a few temporaries of the batch's size)."""
+        origin = np.multiply(np.asarray(n, np.float32), self.eps, dtype=np.float32)
+        origin += np.asarray(x, np.float32)
+        to = np.array(lpos, np.float32)  # a fresh buffer: the directions are built in it
+        to -= origin
+        dist = np.sqrt(np.einsum("ij,ij->i", to, to))
         directional = np.asarray(kind) == DIRECTIONAL
-        safe = np.maximum(dist, 1e-30)[:, None]
-        direction = np.where(directional[:, None], lnormal, to / safe).astype(np.float32)
-        tmax = np.where(directional, np.inf, dist - self.eps).astype(np.float32)
-        return origin, direction, tmax
+        # flat division by the repeated lengths: numpy's broadcast over a last axis of 3 runs
+        # length-3 inner loops (several times slower); same values as ``to / dist[:, None]``
+        to.reshape(-1)[:] /= np.repeat(np.maximum(dist, np.float32(1e-30)), 3)
+        tmax = dist
+        tmax -= self.eps
+        if directional.any():
+            to[directional] = np.asarray(lnormal, np.float32)[directional]
+            tmax[directional] = np.inf
+        return origin, to, tmax
+
+    def _light_arrays(self, lights):
+        """float32 position / normal and int kind of `lights` (cached per `Lights` object)."""
+        cached = getattr(self, "_lights_cache", None)
+        if cached is None or cached[0] is not lights:
+            cached = (lights, np.asarray(lights.kind), np.asarray(lights.position, np.float32),
+                      np.asarray(lights.normal, np.float32))
+            self._lights_cache = cached
+        return cached[1:]
 
     def visible(self, x: np.ndarray, n: np.ndarray, lights, light_index: np.ndarray) -> np.ndarray:
         """Visibility (bool) between points `x` (normals `n`) and lights `light_index` of `lights`."""
         li = np.asarray(light_index)
-        origin, direction, tmax = self.shadow_rays(x, n, lights.kind[li], lights.position[li],
-                                                   lights.normal[li])
-        vis = np.zeros(len(li), bool)
+        kind, lpos, lnormal = self._light_arrays(lights)
+        origin, direction, tmax = self.shadow_rays(x, n, kind[li], lpos[li], lnormal[li])
         ok = tmax > 0
+        if ok.all():  # the usual case: no mask copies
+            return ~self.occluded(origin, direction, tmax)
+        vis = np.zeros(len(li), bool)
         vis[ok] = ~self.occluded(origin[ok], direction[ok], tmax[ok])
         return vis
 

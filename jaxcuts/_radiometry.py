@@ -19,7 +19,10 @@ def luminance(rgb):
 
 
 def _dot(a, b):
-    return jnp.sum(a * b, axis=-1)
+    """Dot product over the last axis, written on components (``(a0 b0 + a1 b1) + a2 b2``: the
+    order of the search kernels) so that XLA fuses it into its neighbours instead of emitting a
+    reduction."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def brdf(n, wi, wo, albedo, specular, exponent):
@@ -29,7 +32,7 @@ def brdf(n, wi, wo, albedo, specular, exponent):
     """
     diffuse = albedo / jnp.pi
     h = wi + wo
-    h = h / jnp.maximum(jnp.linalg.norm(h, axis=-1, keepdims=True), 1e-20)
+    h = h / jnp.maximum(jnp.sqrt(_dot(h, h)), 1e-20)[..., None]
     cos_h = jnp.maximum(_dot(n, h), 0.0)
     # pow(0, 0) = 1 is what the formula means for exponent 0; guard log(0) for the gradient.
     lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(jnp.maximum(cos_h, 1e-30))),

@@ -228,8 +228,9 @@ def shading_function(scene, result, *, chunk: int = DEFAULT_CHUNK):
     **Arguments:**
 
     - `scene`: the `Scene` that was rendered (its lights and materials give the initial params).
-    - `result`: a `RenderResult` whose `cuts` is a `CutSet` (methods ``"lightcuts"`` and
-      ``"spatial"``; for others build one with `cut_set` and ``dataclasses.replace(result, cuts=...)``).
+    - `result`: a `RenderResult` whose `cuts` is a `CutSet` (render with ``keep_cuts=True``; a
+      ``"lightcuts"`` result without them is searched again, deterministically; for other methods
+      build one with `cut_set` and ``dataclasses.replace(result, cuts=...)``).
     - `chunk`: (point, node) pairs per step of the scan (memory ~ 0.4 kB per pair of chunk under
       `jax.grad`).
 
@@ -249,6 +250,8 @@ def shading_function(scene, result, *, chunk: int = DEFAULT_CHUNK):
     the representative's position only (the tree's boxes are not rebuilt), which is the derivative
     of the fixed-cut estimate, not of the exact image.
     """
+    if getattr(result, "cuts", None) is None and getattr(result, "method", None) == "lightcuts":
+        result = ensure_cuts(scene, result)  # a render without keep_cuts=True: search again
     cuts = getattr(result, "cuts", None)
     if cuts is None:
         raise ValueError(f"shading_function: the {getattr(result, 'method', '?')!r} result has no cuts "

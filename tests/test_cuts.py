@@ -223,3 +223,72 @@ def test_kernel_estimate_equals_the_radiometry():
         # rounding only: one ulp of cos_h is amplified `exponent`-fold by the lobe (300 here)
         np.testing.assert_allclose(c, ref, rtol=1e-4, atol=1e-30)
         assert np.median(np.abs(c - ref) / np.maximum(np.abs(ref), 1e-30)) < 1e-6
+
+
+def _scaled_bound(pt, nd):
+    """A `bound_fn` scaling the default bound by the point's ``extra[..., 0]`` (module level)."""
+    from jaxcuts._bounds import node_error_bound
+
+    return node_error_bound(pt, nd) * pt.extra[..., 0]
+
+
+def test_cut_visibility_unsplit_and_padding(scene):
+    """`cut_visible` is the traced visibility of each cut node's representative; `unsplit` counts
+    the initial-frontier nodes left in the cut; padding slots of a frontier cost no work."""
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 30, seed=2)
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    frontier = np.tile(np.concatenate([[-1, -1], kids, [-1]])[None], (len(pts), 1))
+    a = search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=frontier,
+               return_cut=True, count_unsplit=True)
+    b = search(tree, scene.lights, pts, scene.material_table, vis,
+               initial_frontier=np.tile(kids[None], (len(pts), 1)), return_cut=True)
+    np.testing.assert_array_equal(a.radiance, b.radiance)
+    np.testing.assert_array_equal(a.cut, b.cut)
+    assert a.stats["shadow_rays"] == b.stats["shadow_rays"]
+    assert np.all(a.search_steps == len(kids) + 2 * (a.cut_size - len(kids)))
+    assert a.cut_visible.shape == a.cut.shape and not a.cut_visible[a.cut < 0].any()
+    pi, si = np.nonzero(a.cut >= 0)
+    traced = vis(pts.position[pi], pts.normal[pi], np.asarray(tree.rep)[a.cut[pi, si]])
+    np.testing.assert_array_equal(a.cut_visible[pi, si], traced)
+    assert 0 < traced.mean() < 1  # both cases occur
+    expect = [np.isin(kids, a.cut[i]).sum() for i in range(len(pts))]
+    np.testing.assert_array_equal(a.unsplit, expect)
+    assert b.unsplit is None and (a.unsplit < len(kids)).any()
+
+
+def test_heap_point_extra(scene):
+    """`heap_cut(point_extra=...)` reaches `bound_fn` as `pt.extra`, as in `search`."""
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 3, seed=4)
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    for i in range(len(pts)):
+        args = (tree, scene.lights, pts.position[i], pts.normal[i], pts.wo[i], pts.material[i], vis)
+        kw = dict(materials=scene.material_table, bound_fn=_scaled_bound)
+        one = heap_cut(*args, point_extra=np.ones(1, np.float32), **kw)
+        ref = heap_cut(*args, materials=scene.material_table)
+        zero = heap_cut(*args, point_extra=np.zeros(1, np.float32), **kw)
+        assert one["cut_size"] == ref["cut_size"]
+        assert zero["cut_size"] == len(tree.roots) < ref["cut_size"]
+    res = search(tree, scene.lights, pts, scene.material_table, vis, bound_fn=_scaled_bound,
+                 point_extra=np.zeros((len(pts), 1), np.float32))
+    assert np.all(res.cut_size == len(tree.roots))
+
+
+def test_bench_bound_check():
+    """`jaxcuts bench lightcuts`' check that the error-bound image covers the true error."""
+    from jaxcuts.bench.lightcuts import bound_check
+
+    exact = np.ones((4, 3))
+    approx = exact * np.array([1.0, 1.1, 0.9, 1.3])[:, None]  # luminance errors 0, .1, .1, .3
+    assert bound_check(approx, exact, [0.0, 0.1, 0.2, 0.2]) == 0.75
+    assert bound_check(approx, exact, [0.0, 0.0, 0.0, 0.0]) == 0.25

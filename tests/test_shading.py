@@ -233,8 +233,12 @@ def test_no_cuts_is_an_error():
 def test_lightcuts_result_is_reproduced():
     """Once `render(..., "lightcuts")` fills `result.cuts`, the fixed-cut image is the render."""
     scene = _scene(seed=5, size=(16, 12))
-    r = jc.render(scene, "lightcuts")
-    if r.cuts is None:
-        pytest.skip("render(method='lightcuts') does not fill RenderResult.cuts yet")
+    r = jc.render(scene, "lightcuts", keep_cuts=True)
+    assert r.cuts is not None
     f, params = sh.shading_function(scene, r)
     np.testing.assert_allclose(np.asarray(f(params)), r.image, rtol=1e-4, atol=1e-5 * r.image.max())
+    # Without keep_cuts the cuts are searched again, with the same result.
+    r2 = jc.render(scene, "lightcuts")
+    assert r2.cuts is None
+    f2, params2 = sh.shading_function(scene, r2)
+    np.testing.assert_array_equal(np.asarray(f2(params2)), np.asarray(f(params)))
