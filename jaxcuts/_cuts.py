@@ -796,11 +796,90 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
         h.release(over_rows)
 
 
+# Below this many points a search runs on one thread (the split would not pay for itself).
+PARALLEL_MIN_POINTS = 4096
+
+
 def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
            max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
            point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
-           progress: bool = False, count_unsplit: bool = False) -> CutResult:
+           progress: bool = False, count_unsplit: bool = False, threads: int | None = None) -> CutResult:
     """Find the lightcut of every shading point (the vectorized search of the module docstring).
+
+    The points are split into `threads` contiguous parts (default: one per core, see
+    `jaxcuts._embree.num_threads`; one part below `PARALLEL_MIN_POINTS` points) searched on
+    concurrent threads. XLA:CPU runs each small pass kernel on one core and JAX and Embree release
+    the GIL, so two searches keep both cores busy where one leaves a core idle. A point's cut does
+    not depend on the other points of its part, so the result is the same for any `threads`; the
+    stage times are then shares of the wall time, in proportion to the threads' CPU seconds.
+    All other arguments are those of `search_points`.
+    """
+    kwargs = dict(error_ratio=error_ratio, max_cut=max_cut, bound_fn=bound_fn,
+                  use_visibility=use_visibility, return_cut=return_cut,
+                  split_fraction=split_fraction, count_unsplit=count_unsplit)
+    npts = len(np.asarray(points.position))
+    if threads is None:
+        from ._embree import num_threads
+        threads = num_threads()
+    parts = max(1, min(int(threads), npts // PARALLEL_MIN_POINTS))
+    if parts == 1:
+        return search_points(tree, lights, points, materials, visibility_fn, initial_frontier=initial_frontier,
+                             point_extra=point_extra, progress=progress, **kwargs)
+    from concurrent.futures import ThreadPoolExecutor
+
+    bounds = np.linspace(0, npts, parts + 1).astype(int)
+    tree_arrays(tree, lights)  # build the cached device arrays once, before the threads race for them
+
+    def run(i):
+        sl = slice(bounds[i], bounds[i + 1])
+        sub = _PointRows(*(np.asarray(getattr(points, f))[sl] for f in ("position", "normal", "wo", "material")))
+        return search_points(tree, lights, sub, materials, visibility_fn,
+                             initial_frontier=None if initial_frontier is None else np.asarray(initial_frontier)[sl],
+                             point_extra=None if point_extra is None else np.asarray(point_extra)[sl],
+                             progress=progress and i == 0, **kwargs)
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(parts) as pool:
+        results = list(pool.map(run, range(parts)))
+    wall = time.perf_counter() - t0
+    return _merge_results(results, wall)
+
+
+class _PointRows(NamedTuple):
+    position: np.ndarray
+    normal: np.ndarray
+    wo: np.ndarray
+    material: np.ndarray
+
+
+def _merge_results(results: list[CutResult], wall: float) -> CutResult:
+    """Concatenate the parts of a threaded search (in point order)."""
+    cat = lambda name: np.concatenate([getattr(r, name) for r in results])  # noqa: E731
+    cut = cut_visible = None
+    if results[0].cut is not None:
+        width = max(r.cut.shape[1] for r in results)
+        cut = np.concatenate([np.pad(r.cut, ((0, 0), (0, width - r.cut.shape[1])), constant_values=-1)
+                              for r in results])
+        cut_visible = np.concatenate([np.pad(r.cut_visible, ((0, 0), (0, width - r.cut_visible.shape[1])))
+                                      for r in results])
+    unsplit = cat("unsplit") if results[0].unsplit is not None else None
+    busy = sum(r.stats["time_cuts_total_s"] for r in results)
+    share = wall / busy if busy > 0 else 0.0
+    stats = {k: sum(r.stats[k] for r in results) * share
+             for k in ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")}
+    stats.update(time_cuts_total_s=wall, passes=int(sum(r.stats["passes"] for r in results)),
+                 shadow_rays=int(sum(r.stats["shadow_rays"] for r in results)),
+                 points=int(sum(r.stats["points"] for r in results)),
+                 capacities=results[0].stats["capacities"], threads=len(results))
+    return CutResult(cat("radiance"), cat("cut_size"), cat("search_steps"), cat("shadow_rays"),
+                     cat("error_bound"), cut, stats, cut_visible=cut_visible, unsplit=unsplit)
+
+
+def search_points(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
+                  max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
+                  point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
+                  progress: bool = False, count_unsplit: bool = False) -> CutResult:
+    """Find the lightcut of every shading point on the calling thread (see `search`).
 
     **Arguments:**
 
