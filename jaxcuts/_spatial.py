@@ -22,7 +22,13 @@ SIGGRAPH 2005). It therefore
    evaluated with the ordinary bounds of the point, the *under-split* ones are refined as in
    Lightcuts, the others are kept; a kept node is *over-split* when its parent would already have
    met the point's criterion (counted, never merged: an over-split node only makes the estimate
-   more accurate).
+   more accurate),
+5. updates the cluster's cut as its points are processed (the paper's progressive update,
+   vectorized in *waves*): by default (``coarsen="refine"``) 16 points spread over the cluster are
+   searched first, and the rest start from the *meet* of their final cuts (`meet_of_cuts`: the
+   nodes that all of them split are split in advance), which saves a later point the parent's
+   evaluation of every split it would make below the representative's cut. See `spatial_search`
+   for the measurements behind the defaults.
 
 The cut search itself is the shared vectorized one of `jaxcuts._cuts` (never a fork): the initial
 cuts use its `bound_fn` / `use_visibility` options, the points its `initial_frontier`.
@@ -437,86 +443,100 @@ def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility
 # --------------------------------------------------------------------------------------------
 
 
-def _node_bounds_fn():
-    import jax
-    import jax.numpy as jnp
-
-    from ._bounds import PointData
-    from ._cuts import evaluate_nodes
-
-    @jax.jit
-    def node_bounds(tarr, node, x, n, wo, albedo, specular, exponent):
-        """Ordinary bounds of nodes `(P, K)` at points `(P,)` (0 for -1 and leaves)."""
-        pt = PointData(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],
-                       exponent[:, None], None)
-        bound, _ = evaluate_nodes(tarr, node, pt, jnp.ones(node.shape, bool))
-        return bound
-
-    return node_bounds
+PAIR_TILE = 1 << 15
+_PAIRS = None
 
 
-_NODE_BOUNDS = None
+def _pairs_kernel():
+    """The search's flat (point, node) kernel (`jaxcuts._cuts._evaluate_pairs`), or, where that
+    module has none, the same evaluation through `evaluate_nodes` (jitted here)."""
+    global _PAIRS
+    if _PAIRS is not None:
+        return _PAIRS
+    try:
+        from ._cuts import _evaluate_pairs as kernel
+    except ImportError:  # pragma: no cover - depends on the search module's version
+        import functools
+
+        import jax
+
+        from ._cuts import _unpack_points, evaluate_nodes
+
+        @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
+        def kernel(tarr, node, point, extra, vis, *, bound_fn, glossy, oriented):
+            return evaluate_nodes(tarr, node, _unpack_points(point, extra), vis, bound_fn)
+    _PAIRS = kernel
+    return kernel
 
 
-def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile_slots: int = 1 << 18):
+def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int = PAIR_TILE):
     """Ordinary error bounds (luminance) of the nodes ``nodes[i, :]`` at shading point `i`.
 
-    `nodes` is `(n, K)` int, -1 for none (bound 0); evaluated in JAX in tiles of fixed shape.
-    Used for the over-split test and for progressive coarsening.
+    `nodes` is `(n, K)` int, -1 for none (bound 0). Only the filled (point, node) pairs are
+    evaluated, as flat lists of one fixed length `tile` (the search's `_evaluate_pairs` kernel), so
+    that any `(n, K)` compiles once. Used for the over-split test and for progressive coarsening.
     """
     import jax.numpy as jnp
 
-    from ._cuts import _pad_rows, _pow2, tree_arrays
+    from ._cuts import _pack_points, _pad_rows, tree_arrays
 
-    global _NODE_BOUNDS
-    if _NODE_BOUNDS is None:
-        _NODE_BOUNDS = _node_bounds_fn()
+    evaluate_pairs = _pairs_kernel()
+
+    nodes = np.asarray(nodes, np.int32)
     n, k = nodes.shape
     out = np.zeros((n, k), np.float32)
-    if n == 0 or k == 0:
+    r, c = np.nonzero(nodes >= 0)
+    if len(r) == 0:
         return out
-    kp = _pow2(k, 8)
-    nodes = np.asarray(nodes, np.int32)
-    if kp != k:
-        nodes = np.concatenate([nodes, np.full((n, kp - k), -1, np.int32)], axis=1)
     tarr = tree_arrays(tree, lights)
     mat = np.maximum(np.asarray(points.material), 0)
-    attrs = (np.asarray(points.position, np.float32), np.asarray(points.normal, np.float32),
-             np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
-             np.asarray(materials.specular, np.float32)[mat],
-             np.asarray(materials.exponent, np.float32)[mat])
-    tile = min(_pow2(n, 16), max(16, _pow2(tile_slots // kp)))
-    for s in range(0, n, tile):
-        e = min(n, s + tile)
-        b = _NODE_BOUNDS(tarr, jnp.asarray(_pad_rows(nodes[s:e], tile, -1)),
-                         *(jnp.asarray(_pad_rows(a[s:e], tile)) for a in attrs))
-        out[s:e] = np.asarray(b)[:e - s, :k]
+    packed = _pack_points(np.asarray(points.position, np.float32), np.asarray(points.normal, np.float32),
+                          np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
+                          np.asarray(materials.specular, np.float32)[mat],
+                          np.asarray(materials.exponent, np.float32)[mat])
+    node = nodes[r, c]
+    bound = np.empty(len(r), np.float32)
+    extra = jnp.zeros((tile, 1), jnp.float32)
+    vis = jnp.ones(tile, bool)
+    for s in range(0, len(r), tile):
+        e = min(len(r), s + tile)
+        b, _ = evaluate_pairs(tarr, jnp.asarray(_pad_rows(node[s:e], tile, -1)),
+                               jnp.asarray(_pad_rows(packed[r[s:e]], tile)), extra, vis,
+                               bound_fn=None, glossy=True, oriented=True)
+        bound[s:e] = np.asarray(b)[:e - s]
+    out[r, c] = bound
     return out
 
 
 def count_over_split(tree, lights, points, materials, cut: np.ndarray, radiance: np.ndarray,
-                     error_ratio: float) -> np.ndarray:
+                     error_ratio: float, among: np.ndarray | None = None) -> np.ndarray:
     """Over-split nodes per point: nodes of its final cut whose parent would already have met the
     point's criterion, ``E_parent(x) <= error_ratio * Y(final estimate)`` (the paper's case 3,
     §3.2; the parent's ordinary bound evaluated at the point at the end).
 
     **Arguments:** `cut` `(n, w)` final cut node ids padded with -1; `radiance` `(n, 3)` the final
-    estimates. **Returns:** `(n,)` int32.
+    estimates; `among` `(n, k)` (optional): count only the cut nodes that are also in the point's
+    row of `among` -- its initial cut, the paper's definition (case 3 is a case of an *initial-cut*
+    node). Without it every cut node counts, including those the point's own splits made (the
+    vectorized search, which splits several nodes per pass, leaves about 3 such nodes per pixel on
+    the temple at ``split_fraction`` 0.5, and the max-heap order 0.2). **Returns:** `(n,)` int32.
     """
     from ._radiometry import LUMA
 
+    if among is not None:
+        mm = int(tree.num_nodes) + 1
+        a = np.asarray(among, np.int64)
+        ra, ca = np.nonzero(a >= 0)
+        akeys = np.sort(ra * mm + a[ra, ca])
+        ckey = np.arange(len(cut), dtype=np.int64)[:, None] * mm + np.asarray(cut, np.int64)
+        pos = np.minimum(np.searchsorted(akeys, ckey), max(len(akeys) - 1, 0))
+        inside = (akeys[pos] == ckey) if len(akeys) else np.zeros(ckey.shape, bool)
+        cut = np.where(inside & (cut >= 0), cut, -1)
+        cut = _pack_rows(cut, cut >= 0)
     parent = np.where(cut >= 0, np.asarray(tree.parent)[np.maximum(cut, 0)], -1)
     threshold = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
-    out = np.zeros(len(cut), np.int32)
-    # rows are packed to the left: evaluate each point's own width only (powers of two)
-    size = (cut >= 0).sum(1)
-    width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
-    for w in np.unique(width):
-        sel = np.nonzero(width == w)[0]
-        par = parent[sel, :w]
-        bound = node_bounds_at(tree, lights, points.subset(sel), materials, par)
-        out[sel] = ((par >= 0) & (bound <= threshold[sel, None])).sum(1)
-    return out
+    bound = node_bounds_at(tree, lights, points, materials, parent)
+    return ((parent >= 0) & (bound <= threshold[:, None])).sum(1).astype(np.int32)
 
 
 def _sibling_parents(tree, rows: np.ndarray) -> np.ndarray:
@@ -587,6 +607,7 @@ class SpatialResult:
     cuts_used: list
     stats: dict
     cut: np.ndarray | None = None
+    over_split_all: np.ndarray | None = None
 
 
 _TIME_KEYS = ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")
@@ -611,7 +632,8 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     m = len(idx)
     out = dict(radiance=np.zeros((m, 3), np.float32), cut_size=np.zeros(m, np.int32),
                search_steps=np.zeros(m, np.int32), shadow_rays=np.zeros(m, np.int32),
-               error_bound=np.zeros(m, np.float32), over_split=np.zeros(m, np.int32))
+               error_bound=np.zeros(m, np.float32), over_split=np.zeros(m, np.int32),
+               over_split_all=np.zeros(m, np.int32))
     cut_parts = []
     if m == 0:
         return out, cut_parts
@@ -635,7 +657,9 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
 
             t0 = time.perf_counter()
             out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
-                                                      res.radiance, error_ratio)
+                                                      res.radiance, error_ratio, among=rows)
+            out["over_split_all"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
+                                                          res.radiance, error_ratio)
             acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
         if return_cut:
             cut_parts.append((idx[sel], res.cut))
@@ -682,6 +706,101 @@ def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, clus
     return InitialCuts(_pack_rows(cut, cut >= 0), size, steps), int((merge >= 0).sum())
 
 
+def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
+    """The finest cut coarser than (or equal to) every cut of a group: their *meet*.
+
+    A node is *split* by a point when it is a strict ancestor of a node of the point's cut; it is
+    split by the group when every point of the group splits it. That set is closed under
+    ancestors, so its boundary -- the roots it does not contain and the children of its nodes that
+    it does not contain -- is a valid cut: the meet. Every node of the meet is in the cut of some
+    point of the group or above it, so no point of the group had to split less than the meet
+    holds, and each of them refines it exactly where it did refine (DESIGN.md §4.5, the
+    progressive update of the initial cut: ``coarsen="refine"``).
+
+    *Algorithm* (top-down, vectorized over groups): start from the roots; a frontier node that
+    lies in the cut of at least one point of its group is in the meet (its parent was split by
+    all, so it is not); any other node was split by every point and is replaced by its children.
+    Membership is a `searchsorted` in the sorted ``(group, node)`` keys of all the cuts.
+
+    **Arguments:** `cuts` `(m, w)` node ids padded with -1 (valid cuts); `group` `(m,)` int in
+    ``[0, groups)``. **Returns:** `(groups, w')` int32 rows packed to the left (-1 padded); a
+    group without points gets the roots.
+    """
+    left = np.asarray(tree.left, np.int64)
+    right = np.asarray(tree.right, np.int64)
+    roots = np.asarray(tree.roots, np.int64)
+    mm = int(tree.num_nodes) + 1
+    cuts = np.asarray(cuts)
+    group = np.asarray(group, np.int64)
+    r, c = np.nonzero(cuts >= 0)
+    keys = np.sort(group[r] * mm + cuts[r, c].astype(np.int64))  # duplicates do no harm
+    has = np.bincount(group, minlength=groups) > 0
+    fg = np.repeat(np.arange(groups, dtype=np.int64), len(roots))
+    fn = np.tile(roots, groups)
+    found = [fg[~has[fg]] * mm + fn[~has[fg]]]
+    keep = has[fg]
+    fg, fn = fg[keep], fn[keep]
+    while len(fg):
+        key = fg * mm + fn
+        pos = np.minimum(np.searchsorted(keys, key), max(len(keys) - 1, 0))
+        inside = keys[pos] == key if len(keys) else np.zeros(len(key), bool)
+        found.append(key[inside])
+        g, nd = fg[~inside], fn[~inside]
+        if np.any(left[nd] < 0):
+            raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
+        fg = np.concatenate([g, g])
+        fn = np.concatenate([left[nd], right[nd]])
+    ckey = np.sort(np.concatenate(found))
+    kg = ckey // mm
+    counts = np.bincount(kg, minlength=groups)
+    out = np.full((groups, max(int(counts.max()) if groups else 0, 1)), -1, np.int32)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out[kg, np.arange(len(ckey)) - start[kg]] = (ckey % mm).astype(np.int32)
+    return out
+
+
+def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut):
+    """`coarsen="refine"`: the cut of every cluster with points in the wave (points `idx`, final
+    cuts `final_cut`) becomes the meet of those points' final cuts (`meet_of_cuts`); no node is
+    evaluated for it. Returns the new `InitialCuts` and the number of clusters changed."""
+    cid = cluster[idx]
+    uc, grp = np.unique(cid, return_inverse=True)
+    if len(uc) == 0:
+        return cuts, 0
+    rows = meet_of_cuts(tree, final_cut, grp, len(uc))
+    width = max(cuts.cut.shape[1], rows.shape[1])
+    cut = np.full((len(cuts.cut), width), -1, np.int32)
+    cut[:, :cuts.cut.shape[1]] = cuts.cut
+    cut[uc] = -1
+    cut[uc, :rows.shape[1]] = rows
+    size = cuts.size.copy()
+    new_size = (rows >= 0).sum(1).astype(np.int32)
+    changed = int(np.sum(new_size != size[uc]))
+    size[uc] = new_size
+    return InitialCuts(_pack_rows(cut, cut >= 0), size, cuts.steps.copy()), changed
+
+
+def _spread_rank(rank, size, cluster, k: int) -> np.ndarray:
+    """New ranks inside each cluster that put first `k` points evenly spread over its scan order
+    (ranks ``floor(j * size / k)``, ``j < k``: the representative first), then the others in scan
+    order. ``rank``, ``size`` (of the point's cluster), ``cluster``: per point."""
+    rank = np.asarray(rank, np.int64)
+    size = np.asarray(size, np.int64)
+    j = -((-rank * k) // size)  # ceil(rank * k / size)
+    sample = (j < k) & ((j * size) // k == rank)
+    # samples first (in scan order), then the rest (in scan order)
+    key = np.asarray(cluster, np.int64) * 2 + (~sample)
+    order = np.lexsort((rank, key))
+    n = len(rank)
+    first = np.ones(n, bool)
+    ck = np.asarray(cluster, np.int64)[order]
+    first[1:] = ck[1:] != ck[:-1]
+    start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
+    out = np.empty(n, np.int64)
+    out[order] = np.arange(n) - start
+    return out
+
+
 def _parse_waves(waves) -> tuple[int, ...]:
     if isinstance(waves, str):
         waves = [int(w) for w in waves.replace(",", " ").split()]
@@ -691,12 +810,13 @@ def _parse_waves(waves) -> tuple[int, ...]:
     return waves
 
 
-COARSEN_MODES = ("none", "waves")
+COARSEN_MODES = ("none", "waves", "refine")
 
 
 def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, error_ratio: float = 0.02,
                    max_cut: int = 1000, grid_res: int = 40, angle_deg: float = 10.0,
-                   coarsen: str = "none", waves=(1, 3), split_fraction: float | None = None,
+                   coarsen: str | None = None, waves=None, spread: bool | None = None,
+                   split_fraction: float | None = None,
                    over_split: bool = True, return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
@@ -708,13 +828,33 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       rays (numpy, one batch); `bbox`: the scene's box ``(lo, hi)`` for the grid.
     - `error_ratio`, `max_cut`: the Lightcuts criterion (DESIGN.md §3).
     - `grid_res`, `angle_deg`: grid and clustering (§4.1-2).
-    - `coarsen`: ``"none"``, or ``"waves"``: the progressive coarsening of the initial cuts (below).
-    - `waves`: sizes of the waves of each cluster before its last (``(1, 3)``: the
-      representative, then the next 3 points, then the rest).
+    - `coarsen`: how the cluster's cut is updated as its points are processed (below):
+      ``"refine"`` (the default, `DEFAULT_COARSEN`), ``"waves"`` (merge only) or ``"none"``.
+    - `waves`: sizes of the waves of each cluster before its last (``(16,)``: 16 points, then the
+      rest; ``(1, 3)``: the representative, then the next 3 points, then the rest).
+    - `spread`: the first wave takes points spread evenly over the cluster's scan order (ranks
+      ``floor(j * size / k)``, ``j < k``, the representative first) instead of the first `k`.
     - `split_fraction`: passed to the search (default: the search's).
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
+
+    **Progressive update by refinement** (``coarsen="refine"``, the default). After each wave but
+    the last, the cut of every cluster becomes the *meet* of the final cuts of its points in the
+    wave (`meet_of_cuts`): a node of the cut that every one of them split is replaced by the
+    nodes below it that they all reached. A later point then pays one evaluation per node it
+    needs instead of the three (parent, two children) of a split below the initial cut, which is
+    where the steps go: with the representative's coarsened cut alone (``"none"``) a temple
+    point at 320x240 evaluates 252 initial nodes and splits 148 more (548 steps for a 400-node
+    cut), only 38.6 % fewer than Lightcuts' 796 counting the representatives' searches. Because
+    the meet is as coarse as the coarsest point of the wave at every node, the wave must
+    represent the cluster: taken in scan order (the first points, on the cluster's top row)
+    the later points were over-split by 10-94 nodes each; spread over the cluster
+    (``spread=True``) by 2.1 (``waves=(16,)``), 4.1 (8) or 8.7 (4), with savings 48 %, 55 %,
+    61 % (temple 320x240; the faithful count of over-split nodes, see `count_over_split`). The
+    first wave pays a full search from the representative's cut (about 685 steps per point),
+    so the savings grow with the points per cluster (resolution). The meet costs no node
+    evaluation; its time is ``time_coarsen_s``.
 
     **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
     point, which is sequential). The points of every cluster are searched in waves, by their rank
@@ -739,6 +879,10 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
 
     from ._cuts import SPLIT_FRACTION
 
+    coarsen = DEFAULT_COARSEN if coarsen is None else coarsen
+    if waves is None:
+        waves = DEFAULT_WAVES if coarsen == "refine" else (1, 3)
+    spread = (coarsen == "refine") if spread is None else bool(spread)
     if coarsen not in COARSEN_MODES:
         raise ValueError(f"coarsen: expected one of {COARSEN_MODES}, got {coarsen!r}")
     sf = SPLIT_FRACTION if split_fraction is None else float(split_fraction)
@@ -756,8 +900,12 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     first = np.concatenate([[0], np.cumsum(clustering.size)[:-1]]).astype(np.int64)
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n) - first[clustering.cluster[order]]
-    if coarsen == "waves":
-        bounds = np.cumsum((0,) + _parse_waves(waves))
+    if coarsen in ("waves", "refine"):
+        sizes = _parse_waves(waves)
+        if spread and clustering.num_clusters:
+            rank = _spread_rank(rank, clustering.size[clustering.cluster], clustering.cluster,
+                                sizes[0])
+        bounds = np.cumsum((0,) + sizes)
         wave = np.searchsorted(bounds, rank, side="right") - 1
     else:
         wave = np.zeros(n, np.int64)
@@ -775,7 +923,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     stats["time_initial_cuts_s"] = t3 - t2
     out = dict(radiance=np.zeros((n, 3), np.float32), cut_size=np.zeros(n, np.int32),
                search_steps=np.zeros(n, np.int32), shadow_rays=np.zeros(n, np.int32),
-               error_bound=np.zeros(n, np.float32), over_split=np.zeros(n, np.int32))
+               error_bound=np.zeros(n, np.float32), over_split=np.zeros(n, np.int32),
+               over_split_all=np.zeros(n, np.int32))
     cuts = initial
     used = []
     cut_parts: list = []
@@ -784,17 +933,29 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     for w in range(int(wave.max()) + 1 if n else 0):
         idx = np.nonzero(wave == w)[0]
         used.append(cuts)
+        last_wave = w == int(wave.max())
+        need_cut = return_cut or (coarsen == "refine" and not last_wave)
         res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts,
                                        clustering.cluster, error_ratio=error_ratio, max_cut=max_cut,
                                        split_fraction=sf, over_split=over_split,
-                                       return_cut=return_cut, progress=progress, acc=acc)
-        cut_parts += parts
+                                       return_cut=need_cut, progress=progress, acc=acc)
+        if return_cut:
+            cut_parts += parts
         for k, v in res.items():
             out[k][idx] = v
-        if w < int(wave.max()):
+        if not last_wave:
             tc = time.perf_counter()
-            cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts, clustering.cluster,
-                                          idx, res["radiance"], error_ratio)
+            if coarsen == "refine":
+                wave_cut = np.full((len(idx), max([c.shape[1] for _, c in parts] + [1])), -1,
+                                   np.int32)
+                where = np.empty(len(points), np.int64)
+                where[idx] = np.arange(len(idx))
+                for ids, c in parts:
+                    wave_cut[where[ids], :c.shape[1]] = c
+                cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut)
+            else:
+                cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts,
+                                              clustering.cluster, idx, res["radiance"], error_ratio)
             merges += k
             t_coarsen += time.perf_counter() - tc
     cl_steps = cuts.steps if used else initial.steps
@@ -825,6 +986,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                          search_steps=out["search_steps"], shadow_rays=out["shadow_rays"],
                          error_bound=out["error_bound"],
                          over_split=out["over_split"] if over_split else None,
+                         over_split_all=out["over_split_all"] if over_split else None,
                          cluster=clustering.cluster, wave=wave, grid=grid, clustering=clustering,
                          initial=initial, cuts_used=used, stats=stats, cut=final_cut)
 
@@ -834,8 +996,9 @@ def render_spatial(ctx):
 
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
-    `coarsen` (``"none"`` | ``"waves"``), `waves`, `split_fraction`, `count_over_split` (default
-    True).
+    `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
+    `split_fraction`, `count_over_split` (default True: `over_split`, the paper's count of
+    initial-cut nodes, and `over_split_all`, every cut node whose parent met the criterion).
 
     Per-point maps: `cut_size`, `search_steps` (the point's own steps **plus** its share of its
     cluster's initial-cut steps, ``steps(cluster) / size(cluster)``: so ``search_steps_mean`` is
@@ -864,8 +1027,8 @@ def render_spatial(ctx):
                          max_cut=int(opts.get("max_cut", 1000)),
                          grid_res=int(opts.get("grid_res", 40)),
                          angle_deg=float(opts.get("angle_deg", 10.0)),
-                         coarsen=str(opts.get("coarsen", DEFAULT_COARSEN)),
-                         waves=opts.get("waves", (1, 3)),
+                         coarsen=opts.get("coarsen"), spread=opts.get("spread"),
+                         waves=opts.get("waves"),
                          split_fraction=opts.get("split_fraction"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
@@ -877,10 +1040,14 @@ def render_spatial(ctx):
                      error_bound=res.error_bound, cluster=res.cluster.astype(np.float32))
     if res.over_split is not None:
         per_point["over_split"] = res.over_split
+        per_point["over_split_all"] = res.over_split_all
     stats = dict(res.stats)
     stats["time_tree_s"] = t_tree
     stats["tree_nodes"] = int(tree.num_nodes)
     return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats)
 
 
-DEFAULT_COARSEN = "none"
+# Defaults chosen by measurement (temple 320x240, see `spatial_search`): the meet of 16 points
+# spread over each cluster meets the paper's savings with about 2 over-split nodes per pixel.
+DEFAULT_COARSEN = "refine"
+DEFAULT_WAVES = (16,)

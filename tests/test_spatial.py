@@ -236,10 +236,15 @@ def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
     assert ok.all(), np.nonzero(~ok)[0][:10]
     # over-split statistic: non-negative, at most the cut, and present
     assert np.all(res.over_split >= 0) and np.all(res.over_split <= res.cut_size)
-    # the per-point steps: at least the initial cut's nodes, plus two per split
-    size0 = res.initial.size[res.cluster]
+    # the per-point steps: the nodes of the cut the point started from, plus two per split
+    size0 = np.stack([c.size for c in res.cuts_used])[res.wave, res.cluster]
     assert np.all(res.search_steps >= size0)
     assert np.all((res.search_steps - size0) % 2 == 0)
+    # the default (refine): later points start from a cut at least as fine as the initial one
+    assert res.stats["coarsen"] == "refine" and res.wave.max() == 1
+    later = res.wave == 1
+    assert np.all(size0[later] >= res.initial.size[res.cluster[later]])
+    assert res.over_split_all is not None and np.all(res.over_split <= res.over_split_all)
 
 
 def test_progressive_coarsening_keeps_valid_cuts(small_run):
@@ -272,12 +277,16 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
     path = os.path.join(scenes_dir, "cornell.toml")
     if not os.path.exists(path):
         pytest.skip("scenes/cornell.toml not written yet")
-    scene = load_scene(path)
-    kw = dict(width=64, height=48)
-    exact = jc.render(scene, "exact", **kw)
+    from jaxcuts.bench._common import sample_pixels
+
+    scene = load_scene(path, width=64, height=48)
+    exact = None
     for grid_res in (40, 8):
-        r = jc.render(scene, "spatial", grid_res=grid_res, **kw)
-        err, signed = relative_luminance_error(r.image, exact.image, floor=1e-6)
+        r = jc.render(scene, "spatial", grid_res=grid_res)
+        if exact is None:  # the exact sum on 600 hit pixels (the slow part of this test)
+            px = sample_pixels(r.gbuffer, 600, seed=0)
+            exact = jc.render(scene, "exact", pixels=px).pixel_values
+        err, signed = relative_luminance_error(r.image.reshape(-1, 3)[px], exact, floor=1e-6)
         assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, err.mean())
         s = r.stats
         assert s["clusters"] >= 1 and s["search_steps_mean"] >= s["search_steps_points_mean"]
@@ -285,3 +294,89 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
     assert s["points_per_cluster_mean"] > 5  # grid_res 8: big clusters
     png = write_cluster_png(tmp_path / "clusters.png", r, scene)
     assert png.stat().st_size > 0
+
+
+# --------------------------------------------------------------------------------------------
+# The progressive update by refinement: the meet of cuts, spread waves
+# --------------------------------------------------------------------------------------------
+
+
+def _random_cut(tree, rng, splits):
+    cut = [int(r) for r in tree.roots]
+    for _ in range(splits):
+        i = int(rng.integers(len(cut)))
+        nd = cut[i]
+        if tree.left[nd] >= 0:
+            cut[i:i + 1] = [int(tree.left[nd]), int(tree.right[nd])]
+    return cut
+
+
+def _strict_ancestors(tree, nodes):
+    out = set()
+    for nd in nodes:
+        p = int(tree.parent[nd])
+        while p >= 0 and p not in out:
+            out.add(p)
+            p = int(tree.parent[p])
+    return out
+
+
+def test_meet_of_cuts_is_the_boundary_of_the_nodes_every_cut_split(small_run):
+    from jaxcuts._spatial import meet_of_cuts
+
+    _, _, tree, _, _ = small_run
+    rng = np.random.default_rng(5)
+    cuts = [_random_cut(tree, rng, int(rng.integers(0, 80))) for _ in range(12)]
+    group = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2, 4, 4, 4])  # group 3 is empty
+    arr = np.full((len(cuts), max(map(len, cuts))), -1, np.int32)
+    for i, c in enumerate(cuts):
+        arr[i, :len(c)] = c
+    meet = meet_of_cuts(tree, arr, group, 5)
+    assert meet.shape[0] == 5
+    for g in range(5):
+        row = [int(x) for x in meet[g] if x >= 0]
+        assert _covers_each_light_once(tree, row), g
+        members = [cuts[i] for i in range(len(cuts)) if group[i] == g]
+        if not members:
+            assert sorted(row) == sorted(int(r) for r in tree.roots)
+            continue
+        common = set.intersection(*[_strict_ancestors(tree, c) for c in members])
+        for nd in row:  # not split by all, its parent split by all
+            assert nd not in common and (tree.parent[nd] < 0 or int(tree.parent[nd]) in common)
+        # coarser than (or equal to) every member: each member node lies at or below the meet
+        for c in members:
+            assert all(nd in row or _strict_ancestors(tree, [nd]) & set(row) for nd in c)
+    # the meet of one cut is that cut
+    one = meet_of_cuts(tree, arr[:1], np.zeros(1, int), 1)
+    assert sorted(int(x) for x in one[0] if x >= 0) == sorted(cuts[0])
+
+
+def test_spread_rank_takes_evenly_spaced_points_first():
+    from jaxcuts._spatial import _spread_rank
+
+    cluster = np.array([0] * 10 + [1] * 3 + [2])
+    rank = np.array(list(range(10)) + [0, 1, 2, 0])
+    size = np.array([10] * 10 + [3] * 3 + [1])
+    got = _spread_rank(rank, size, cluster, 4)
+    # cluster 0: ranks 0, 2, 5, 7 first (floor(j * 10 / 4)), then the rest in scan order
+    np.testing.assert_array_equal(got[:10], [0, 4, 1, 5, 6, 2, 7, 3, 8, 9])
+    np.testing.assert_array_equal(got[10:], [0, 1, 2, 0])
+
+
+def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
+    from jaxcuts._spatial import meet_of_cuts
+
+    _, _, tree, _, res = small_run
+    first = res.wave == 0
+    later_cut = res.cuts_used[1]
+    idx = np.nonzero(first)[0]
+    uc, grp = np.unique(res.cluster[idx], return_inverse=True)
+    meet = meet_of_cuts(tree, res.cut[idx], grp, len(uc))
+    for j, k in enumerate(uc[::4]):
+        want = sorted(int(x) for x in meet[4 * j] if x >= 0)
+        assert sorted(int(x) for x in later_cut.cut[k] if x >= 0) == want
+    # the representative is in the first wave; with spread waves of 16, every point of a cluster
+    # of at most 16 points is in it
+    assert np.all(res.wave[res.clustering.representative] == 0)
+    small = res.clustering.size[res.cluster] <= 16
+    assert np.all(res.wave[small] == 0) and np.any(res.wave == 1)

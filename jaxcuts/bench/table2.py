@@ -12,7 +12,10 @@ them. Accuracy: the relative luminance error against the exact sum on `--pixels`
 Columns as in the paper: ``steps saved = (c - d) / d`` and ``speed-up = (a - b) / b`` (c, a:
 Lightcuts' search steps and seconds; d, b: the new method's), plus the plain ratios ``c/d`` and
 ``a/b``. The spatial method's steps include its clusters' initial-cut searches, amortised over
-their points (``search_steps_mean``); ``new steps (points)`` leaves them out.
+their points (``search_steps_mean``); ``new steps (points)`` leaves them out. ``over-split`` is the
+paper's count (nodes of a point's initial cut whose parent already met its criterion at the end);
+``over-split (all)`` counts every cut node whose parent did, including the ones that the
+vectorized search's own splits leave (several per pass; Lightcuts has about 3 per pixel of those).
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ COLUMNS = [
     ("new_cut", "new cut", ".2f"), ("new_steps", "new steps (d)", ".2f"),
     ("new_steps_points", "new steps (points)", ".2f"), ("new_s", "new s (b)", ".2f"),
     ("steps_saved", "steps saved (c-d)/d", ".2%"), ("over_split", "over-split", ".2f"),
-    ("speed_up", "speed-up (a-b)/b", ".2%"), ("c_over_d", "c/d", ".3f"), ("a_over_b", "a/b", ".3f"),
+    ("over_split_all", "over-split (all)", ".2f"), ("speed_up", "speed-up (a-b)/b", ".2%"),
+    ("c_over_d", "c/d", ".3f"), ("a_over_b", "a/b", ".3f"),
     ("clusters", "clusters", ","), ("points_per_cluster", "pts/cluster", ".1f"),
     ("lc_err", "LC err", ".2%"), ("new_err", "new err", ".2%"),
     ("lc_p95", "LC p95", ".2%"), ("new_p95", "new p95", ".2%"),
@@ -57,11 +61,13 @@ def _paper_rows():
 
 
 def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0, coarsen=None,
-                  log=print) -> dict:
+                  waves=None, log=print) -> dict:
     """One row of the table for `scene` (its camera resolution is used)."""
     import jaxcuts as jc
 
     extra = {} if coarsen is None else dict(coarsen=coarsen)
+    if waves is not None:
+        extra["waves"] = waves
     t0 = time.perf_counter()
     lc_warm = jc.render(scene, "lightcuts", seed=seed)
     log(f"  {scene.name}: lightcuts warm-up {time.perf_counter() - t0:.1f} s")
@@ -87,6 +93,7 @@ def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0,
                new_cut=sp.stats["cut_size_mean"], new_steps=d,
                new_steps_points=sp.stats["search_steps_points_mean"], new_s=b,
                steps_saved=(c - d) / d, over_split=sp_warm.stats.get("over_split_mean"),
+               over_split_all=sp_warm.stats.get("over_split_all_mean"),
                speed_up=(a - b) / b, c_over_d=c / d, a_over_b=a / b,
                clusters=sp.stats["clusters"], points_per_cluster=sp.stats["points_per_cluster_mean"],
                lc_times=lc_t, new_times=sp_t, resolution=f"{scene.camera.width}x{scene.camera.height}",
@@ -112,7 +119,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="timed renders per method (median)")
     p.add_argument("--pixels", type=int, default=1000, help="pixels checked against exact (0: none)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--coarsen", choices=("none", "waves"), help="spatial: progressive coarsening")
+    p.add_argument("--coarsen", choices=("refine", "waves", "none"),
+                   help="spatial: update of the initial cuts (default: the method's, refine)")
+    p.add_argument("--waves", help="spatial: wave sizes, e.g. '16' or '1,3' (default: the method's)")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: 160x120, one repeat, 300 pixels")
     args = p.parse_args(argv)
@@ -128,7 +137,8 @@ def main(argv=None) -> int:
         scene = load_scene(scene_path(name), width=args.width, height=args.height)
         print(f"  {scene.name}: loaded in {time.perf_counter() - t0:.1f} s", flush=True)
         rows.append(measure_scene(scene, repeats=args.repeats, pixels=args.pixels, seed=args.seed,
-                                  coarsen=args.coarsen, log=lambda m: print(m, flush=True)))
+                                  coarsen=args.coarsen, waves=args.waves,
+                                  log=lambda m: print(m, flush=True)))
     print()
     print(markdown_table(rows, COLUMNS))
     print("\nThe paper (C++, one core of a 2.33 GHz CPU, 640x480):\n")
