@@ -265,15 +265,23 @@ def _acc(acc: dict, st: dict):
             acc[k] = acc.get(k, 0) + st[k]
 
 
-def _pack_left(nodes):
-    """Rows with their non-negative entries moved to the left (order kept), trimmed."""
+def _pack_left(nodes, *companions):
+    """Rows with their non-negative entries moved to the left (order kept), trimmed; each array of
+    `companions` (same shape, e.g. the cut's visibility) is moved along (padding: False / 0)."""
     keep = nodes >= 0
     width = max(int(keep.sum(1).max()) if len(nodes) else 0, 1)
     out = np.full((len(nodes), width), -1, np.int32)
     r, _ = np.nonzero(keep)
     pos = np.cumsum(keep, axis=1) - 1
     out[r, pos[keep]] = nodes[keep]
-    return out
+    if not companions:
+        return out
+    moved = []
+    for c in companions:
+        m = np.zeros((len(nodes), width), c.dtype)
+        m[r, pos[keep]] = c[keep]
+        moved.append(m)
+    return (out, *moved)
 
 
 def _normals_agree(na, nb, cos_max):
@@ -338,7 +346,7 @@ def render_reconstruction(ctx):
 
     1. **Corners.** A full Lightcuts search (`jaxcuts._cuts.search`, from the roots) at the first
        sample of every corner pixel; the visibility of each of its cut nodes' representatives is
-       kept (re-traced after the search, see below).
+       kept (`CutResult.cut_visible`: the rays the search traced, no new ones).
     2. **Agreement.** A block *agrees* when its four corners hit the same material, their normals
        are pairwise within ``block_angle_deg`` (option, default 25), each lies near the others'
        tangent planes (``|n_a . (x_b - x_a)| <= sin(block_angle_deg) |x_b - x_a|``: no step between
@@ -375,10 +383,9 @@ def render_reconstruction(ctx):
     evaluates (as DESIGN.md §4 counts the nodes of an initial cut); ``shadow_rays``. A corner's
     search is charged to its own first sample. ``interpolated`` (0/1), ``culled`` and
     ``mixed_visibility`` (node counts) per point; stats ``blocks``, ``blocks_agreeing``,
-    ``interpolated_fraction``, ``corner_points``, ``shadow_rays_corner_retrace`` (the corners'
-    visibility of their cut nodes is traced a second time because `search` does not return it:
-    those rays are reported apart and not in ``shadow_rays``; see the module report) and stage
-    times.
+    ``interpolated_fraction``, ``corner_points``, ``shadow_rays_corner_retrace`` (0 now; with a
+    `search` that does not return ``cut_visible`` the corners' visibility is traced a second time,
+    and those rays are reported here, not in ``shadow_rays``) and stage times.
     """
     from ._render import MethodOutput
     from ._tree import tree_for
@@ -424,14 +431,25 @@ def render_reconstruction(ctx):
     corner_pts = allp.subset(cidx_hit)
     res = _search(ctx, tree, corner_pts, return_cut=True)
     _acc(acc, res.stats)
-    ccut = _pack_left(res.cut) if len(cidx_hit) else np.full((0, 1), -1, np.int32)
-    # visibility of every corner cut node (see the docstring: re-traced)
+    given = getattr(res, "cut_visible", None)
+    if not len(cidx_hit):
+        ccut, cvis_rows = np.full((0, 1), -1, np.int32), None
+    elif given is not None:  # the search's own visibility of its cut nodes
+        ccut, cvis_rows = _pack_left(res.cut, np.asarray(given, bool))
+    else:
+        ccut, cvis_rows = _pack_left(res.cut), None
     cr, cn = _cut_pairs(ccut)
-    t0 = time.perf_counter()
-    cvis_flat = ctx.tracer.visible(corner_pts.position[cr], corner_pts.normal[cr], lights,
-                                   np.asarray(tree.rep)[cn]) if len(cr) else np.zeros(0, bool)
-    t_vis_extra += time.perf_counter() - t0
-    retrace = len(cr)
+    retrace = 0
+    if cvis_rows is not None:
+        cvis_flat = cvis_rows[ccut >= 0]
+    elif len(cr):  # an older `search` without `cut_visible`: trace the corners' visibility again
+        t0 = time.perf_counter()
+        cvis_flat = ctx.tracer.visible(corner_pts.position[cr], corner_pts.normal[cr], lights,
+                                       np.asarray(tree.rep)[cn])
+        t_vis_extra += time.perf_counter() - t0
+        retrace = len(cr)
+    else:
+        cvis_flat = np.zeros(0, bool)
     # corner lookup: flat pixel -> row in the corner arrays (-1: miss / none)
     crow_of_pix = np.full(h * w, -1, np.int64)
     crow_of_pix[cpix_hit] = np.arange(len(cpix_hit))

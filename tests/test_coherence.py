@@ -1,5 +1,6 @@
 """Image-coherence baselines (reconstruction cuts, coherent lightcuts) and the coherence metric."""
 
+import dataclasses
 import math
 import os
 
@@ -108,6 +109,7 @@ def test_subdivide_terminates_and_covers_every_pixel_once(seed):
 
 
 def test_block_bound_is_the_largest_rescaled_sample_bound():
+    import jax
     import jax.numpy as jnp
 
     from jaxcuts._bounds import NodeData, PointData, error_bound
@@ -125,12 +127,15 @@ def test_block_bound_is_the_largest_rescaled_sample_bound():
     zero = np.zeros((1, 3), np.float32)
     pt = PointData(jnp.asarray(xs[:1]), jnp.asarray(n[:1]), jnp.asarray(wo[:1]), jnp.asarray(alb),
                    jnp.asarray(zero), jnp.zeros(1, jnp.float32), jnp.asarray(extra))
-    got = np.asarray(C.block_bound(PointData(*(a[:, None] for a in pt)), NodeData(*(a[None] for a in nd))))[0]
+    # jitted: one compilation each is much faster than op-by-op dispatch of the bounds
+    got = np.asarray(jax.jit(C.block_bound)(PointData(*(a[:, None] for a in pt)),
+                                            NodeData(*(a[None] for a in nd))))[0]
+    bounds = np.asarray(jax.jit(jax.vmap(error_bound, in_axes=(0,) * 6 + (None,) * 6))(
+        jnp.asarray(xs[:2]), jnp.asarray(n[:2]), jnp.asarray(wo[:2]), jnp.asarray(np.repeat(alb, 2, 0)),
+        jnp.asarray(np.repeat(zero, 2, 0)), jnp.zeros(2, jnp.float32), *nd))
     want = np.zeros(len(tree.kind))
     for k in range(2):
-        b = np.asarray(error_bound(jnp.asarray(xs[k]), jnp.asarray(n[k]), jnp.asarray(wo[k]), jnp.asarray(alb[0]),
-                                   jnp.asarray(zero[0]), jnp.float32(0), *nd))
-        want = np.maximum(want, b * scale[k])
+        want = np.maximum(want, bounds[k] * scale[k])
     np.testing.assert_allclose(got, want, rtol=1e-5)
 
 
@@ -171,11 +176,27 @@ def cornell():
     return scene, exact, lc, err
 
 
-@pytest.mark.parametrize("method,options", [("reconstruction", dict(block_size=4)),
-                                            ("coherent", dict(max_block=16, min_block=2))])
-def test_baseline_against_exact_on_cornell(cornell, method, options):
+OPTIONS = {"reconstruction": dict(block_size=4), "coherent": dict(max_block=16, min_block=2)}
+
+
+@pytest.fixture(scope="module")
+def baseline(cornell):
+    """Each baseline's full render of the Cornell box, rendered once for the module."""
+    scene = cornell[0]
+    cache = {}
+
+    def get(method):
+        if method not in cache:
+            cache[method] = jc.render(scene, method, **OPTIONS[method])
+        return cache[method]
+
+    return get
+
+
+@pytest.mark.parametrize("method", ["reconstruction", "coherent"])
+def test_baseline_against_exact_on_cornell(cornell, baseline, method):
     scene, exact, lc, lc_err = cornell
-    res = jc.render(scene, method, **options)
+    res = baseline(method)
     hit = exact.gbuffer.hit.ravel()
     err, signed = relative_luminance_error(res.image.reshape(-1, 3)[hit], exact.image.reshape(-1, 3)[hit])
     assert err.mean() <= 1.5 * lc_err.mean() + 1e-4
@@ -188,6 +209,10 @@ def test_baseline_against_exact_on_cornell(cornell, method, options):
     if method == "reconstruction":
         assert st["search_steps_mean"] < lc.stats["search_steps_mean"]
         assert 0.1 < st["interpolated_fraction"] < 1.0
+        from jaxcuts._cuts import CutResult
+
+        if "cut_visible" in {f.name for f in dataclasses.fields(CutResult)}:
+            assert st["shadow_rays_corner_retrace"] == 0  # the search's own corner visibility is reused
     else:
         # at 64x48 the Cornell box is not coherent enough for coherent lightcuts to save steps
         # (the paper's point); its blocks still share cuts
@@ -195,10 +220,51 @@ def test_baseline_against_exact_on_cornell(cornell, method, options):
         assert st["per_pixel_fraction"] < 0.5
 
 
-def test_reconstruction_on_a_pixel_subset_matches_the_full_render(cornell):
+def test_reconstruction_on_a_pixel_subset_matches_the_full_render(cornell, baseline):
     scene, exact, _, _ = cornell
-    full = jc.render(scene, "reconstruction", block_size=4)
+    full = baseline("reconstruction")
     pix = np.flatnonzero(exact.gbuffer.hit.ravel())[::7]
     sub = jc.render(scene, "reconstruction", block_size=4, pixels=pix)
     assert sub.stats["extra_camera_rays"] > 0
     np.testing.assert_allclose(sub.pixel_values, full.image.reshape(-1, 3)[pix], rtol=1e-4, atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# Smoke tests of the figures (--quick: 24x18; about 13-15 s each with a warm compilation cache)
+# --------------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_fig4_quick(tmp_path):
+    import json
+
+    from jaxcuts.bench import fig4
+
+    out, plot = tmp_path / "fig4.json", tmp_path / "fig4.png"
+    assert fig4.main(["--quick", "--out", str(out), "--plot", str(plot)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["shape"], r["emitters"]) for r in rows] == [("planar", 1), ("planar", 4), ("spherical", 1),
+                                                         ("spherical", 4)]
+    for r in rows:
+        assert r["lights"] == 512 and r["lightcuts_steps"] > 0 and r["spatial_steps"] > 0
+        assert r["lightcuts_time_s"] > 0 and r["spatial_time_s"] > 0
+        assert r["spatial_speedup"] == pytest.approx(r["lightcuts_time_s"] / r["spatial_time_s"] - 1)
+        assert r["spatial_steps_saved"] == pytest.approx(r["lightcuts_steps"] / r["spatial_steps"] - 1)
+    assert plot.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_fig6_quick(tmp_path):
+    import json
+
+    from jaxcuts.bench import fig6
+
+    out, plot = tmp_path / "fig6.json", tmp_path / "fig6.png"
+    assert fig6.main(["--quick", "--out", str(out), "--plot", str(plot)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["scale"] for r in rows] == [0.3, 0.6, 1.0]
+    coh = [r["coherence"] for r in rows]
+    assert coh[0] < coh[1] < coh[2]  # dollying away: more scene per pixel
+    for r in rows:
+        for m in ("spatial", "reconstruction", "coherent"):
+            assert np.isfinite(r[f"{m}_speedup"]) and r[f"{m}_steps"] > 0
+    assert plot.stat().st_size > 10_000

@@ -26,7 +26,11 @@ Choices (the paper gives no placement):
   shape buckets compiled by the first are not timed); all methods render the same pixels.
 
 Full run (defaults: 96x72, N in 1 2 4 8 16 32, three shapes, two scenes, lightcuts + spatial):
-about 10 minutes on the project's 2-core machine. ``--quick``: 24x18, N in 1 4, conference only.
+about 15 minutes on the project's 2-core machine; ``--counts 1 4 16 32`` (the figure in the README)
+took 593 s, and 64x48 with those counts 223 s. ``--quick``: 24x18, N in 1 4, conference only,
+planar and spherical, one repeat (so its times include compilation: a smoke test, not a
+measurement; about 13 s with a warm compilation cache). ``--from-json FILE`` redraws the plot of
+an earlier run.
 """
 
 from __future__ import annotations
@@ -146,7 +150,14 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="24x18, N in 1 4, conference, planar+spherical")
     p.add_argument("--out", default=None, help="JSON results (default: fig4.json)")
     p.add_argument("--plot", default=None, help="PNG plot (default: fig4.png)")
+    p.add_argument("--from-json", default=None, help="only redraw the plot of a results JSON written before")
     args = p.parse_args(argv)
+    if args.from_json:
+        import json
+
+        d = json.load(open(args.from_json))
+        _plot(d["rows"], d["methods"], d["width"], d["height"], args.plot or "fig4.png")
+        return 0
     if args.quick:
         args.width, args.height = 24, 18
         args.counts = [1, 4]
@@ -198,36 +209,46 @@ def main(argv=None) -> int:
     payload = dict(benchmark="fig4", width=args.width, height=args.height, methods=methods,
                    total_samples=args.total_samples, samples_per_light=args.samples_per_light, rows=rows)
     write_results(out, payload)
-    _plot(rows, methods, args, plot)
+    _plot(rows, methods, args.width, args.height, plot)
     return 0
 
 
-def _plot(rows, methods, args, path):
+def _plot(rows, methods, width, height, path):
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:  # pragma: no cover - plotting is optional
         print("matplotlib is not installed: no plot", flush=True)
         return
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
+    shapes = [s for s in SHAPES if any(r["shape"] == s for r in rows)]
+    fig, axes = plt.subplots(2, len(scenes), figsize=(5.5 * len(scenes), 7.5), squeeze=False)
     styles = {"planar": "o-", "cylindrical": "s--", "spherical": "^:"}
-    for ax, name in zip(axes[0], scenes):
-        for m in methods[1:]:
-            for shape in args.shapes:
-                rr = [r for r in rows if r["scene"] == name and r["shape"] == shape and f"{m}_speedup" in r]
-                if not rr:
-                    continue
-                ax.plot([r["emitters"] for r in rr], [100 * r[f"{m}_speedup"] for r in rr],
-                        styles[shape], label=f"{m}, {shape}")
-        ax.axhline(0, color="grey", lw=0.8)
-        ax.set_xscale("log", base=2)
-        ax.set_xlabel("number of area lights")
-        ax.set_ylabel("speed-up over Lightcuts (%)")
-        ax.set_title(f"{name} ({args.width}x{args.height})")
-        ax.legend(fontsize=7)
+    colours = {"spatial": "C0", "reconstruction": "C1", "coherent": "C2"}
+    for j, name in enumerate(scenes):
+        lights = sorted({r["lights"] for r in rows if r["scene"] == name})
+        for i, (key, lab) in enumerate((("speedup", "speed-up over Lightcuts (%)"),
+                                        ("steps_saved", "search-step saving over Lightcuts (%)"))):
+            ax = axes[i, j]
+            for m in methods[1:]:
+                for shape in shapes:
+                    rr = [r for r in rows if r["scene"] == name and r["shape"] == shape and f"{m}_{key}" in r]
+                    if not rr:
+                        continue
+                    ax.plot([r["emitters"] for r in rr], [100 * r[f"{m}_{key}"] for r in rr],
+                            styles[shape], color=colours.get(m), label=f"{m}, {shape}")
+            ax.axhline(0, color="grey", lw=0.8)
+            ax.set_xscale("log", base=2)
+            ax.set_xticks(sorted({r["emitters"] for r in rows}))
+            ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+            ax.set_xlabel("number of area lights N")
+            ax.set_ylabel(lab)
+            pl = f"{lights[0]:,} point lights" if len(lights) == 1 else f"{lights[0]:,}-{lights[-1]:,} point lights"
+            ax.set_title(f"{name} ({width}x{height}, {pl})", fontsize=10)
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
