@@ -76,6 +76,7 @@ class MethodOutput:
     per_point: dict = dataclasses.field(default_factory=dict)
     stats: dict = dataclasses.field(default_factory=dict)
     cuts: "CutSet | None" = None
+    labels: tuple = ()  # per_point keys that are ids (e.g. "cluster"): mapped, never averaged
 
 
 @dataclasses.dataclass
@@ -276,6 +277,11 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     npix_points = max(len(points), 1)
     for key, val in out.per_point.items():
         val = np.asarray(val)
+        if key in out.labels:  # an id: the pixel shows its first sample's, -1 where nothing was shaded
+            lab = np.full(h * w, -1, np.int64)
+            lab[points.pixel[::-1]] = val[::-1]
+            maps[key] = lab.reshape(h, w)
+            continue
         per = np.zeros((h * w,) + val.shape[1:], np.float64)
         np.add.at(per, points.pixel, val)
         cnt = np.bincount(points.pixel, minlength=h * w).astype(np.float64)

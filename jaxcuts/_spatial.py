@@ -1037,14 +1037,14 @@ def render_spatial(ctx):
     share = (final_steps / np.maximum(cl.size, 1))[res.cluster] if cl.num_clusters else 0.0
     per_point = dict(cut_size=res.cut_size, search_steps=res.search_steps + share,
                      search_steps_points=res.search_steps, shadow_rays=res.shadow_rays,
-                     error_bound=res.error_bound, cluster=res.cluster.astype(np.float32))
+                     error_bound=res.error_bound, cluster=res.cluster)
     if res.over_split is not None:
         per_point["over_split"] = res.over_split
         per_point["over_split_all"] = res.over_split_all
     stats = dict(res.stats)
     stats["time_tree_s"] = t_tree
     stats["tree_nodes"] = int(tree.num_nodes)
-    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats)
+    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, labels=("cluster",))
 
 
 # Defaults chosen by measurement (temple 320x240, see `spatial_search`): the meet of 16 points

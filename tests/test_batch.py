@@ -345,7 +345,7 @@ def test_worker_killed_mid_job_is_resubmitted(tmp_path):
 def test_sigint_then_rerun(tmp_path):
     """Ctrl-C (SIGINT to the whole process group, like a terminal) after a few seconds: exit 130
     with one line and no traceback; a rerun ends with every job's row exactly once."""
-    sweep = slow_sweep(tmp_path, n=6, sleep=0.5)
+    sweep = slow_sweep(tmp_path, n=6, sleep=2.0)  # a wide window for the signal on a loaded machine
     out = tmp_path / "out"
     p = runner(sweep, out, "--workers", "2", start_new_session=True)
     wait_rows(out, 2, p)
