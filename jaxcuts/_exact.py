@@ -8,11 +8,9 @@ accumulated in float64.
 
 from __future__ import annotations
 
-import functools
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -23,7 +21,7 @@ POINT_TILE = 256
 LIGHT_TILE = 2048
 
 
-@functools.partial(jax.jit)
+@jax.jit
 def _tile(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lint):
     """Unshadowed contributions of a tile, `(points, lights, 3)`."""
     return contribution(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],

@@ -38,7 +38,7 @@ import dataclasses
 import json
 import math
 import time
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import json
 import sys
 import time
 from pathlib import Path
@@ -165,10 +164,6 @@ def main(argv=None) -> int:
     except OSError as e:  # unwritable output, full disk: say which file, keep it to one line
         print(f"jaxcuts: error: {e}", file=sys.stderr)
         return 1
-
-
-def _json_print(obj):  # used by subcommands that print JSON
-    print(json.dumps(obj, indent=2, default=str))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -83,5 +82,33 @@ def write_results(path, payload: dict):
     write_json(path, payload)
 
 
-def dumps(obj) -> str:
-    return json.dumps(obj, indent=2, default=str)
+def add_render_args(p: argparse.ArgumentParser, *, quick_pixels: int, repeats: int = 1):
+    """The options every rendering benchmark shares (resolution, repeats, accuracy pixels, seed)."""
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--repeats", type=int, default=repeats, help="timed renders per method (median)")
+    p.add_argument("--pixels", type=int, default=1000, help="pixels checked against exact (0: none)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true",
+                   help=f"a smoke run: 160x120, one repeat, {quick_pixels} pixels")
+    p.set_defaults(quick_pixels=quick_pixels)
+
+
+def apply_quick(args):
+    if args.quick:
+        args.width, args.height, args.repeats = 160, 120, 1
+        args.pixels = min(args.pixels, args.quick_pixels)
+    return args
+
+
+def loaded_scenes(args):
+    """Load each of `args.scenes` at the benchmark's resolution (with the compilation cache on)."""
+    from .._config import enable_compilation_cache
+    from .._loader import load_scene
+
+    enable_compilation_cache()
+    for name in args.scenes:
+        t0 = time.perf_counter()
+        scene = load_scene(scene_path(name), width=args.width, height=args.height)
+        print(f"  {scene.name}: loaded in {time.perf_counter() - t0:.1f} s", flush=True)
+        yield scene

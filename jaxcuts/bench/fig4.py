@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from ._common import dumps, markdown_table, scene_path, write_results
+from ._common import markdown_table, scene_path, write_results
 
 SHAPES = ("planar", "cylindrical", "spherical")
 GEOMETRY = {

@@ -24,7 +24,8 @@ import statistics
 import time
 
 
-from ._common import error_stats, markdown_table, parser, sample_pixels, scene_path, write_results
+from ._common import (add_render_args, apply_quick, error_stats, loaded_scenes, markdown_table, parser,
+                      sample_pixels, write_results)
 
 # (scene, triangles, lights, LC cut, LC steps, LC s, new cut, new steps, new s, saved, over-split, speed-up)
 PAPER = {
@@ -114,31 +115,14 @@ def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0,
 
 def main(argv=None) -> int:
     p = parser("table2", __doc__.splitlines()[0])
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--repeats", type=int, default=3, help="timed renders per method (median)")
-    p.add_argument("--pixels", type=int, default=1000, help="pixels checked against exact (0: none)")
-    p.add_argument("--seed", type=int, default=0)
+    add_render_args(p, quick_pixels=300, repeats=3)
     p.add_argument("--coarsen", choices=("refine", "waves", "none"),
                    help="spatial: update of the initial cuts (default: the method's, refine)")
     p.add_argument("--waves", help="spatial: wave sizes, e.g. '16' or '1,3' (default: the method's)")
-    p.add_argument("--quick", action="store_true",
-                   help="a smoke run: 160x120, one repeat, 300 pixels")
-    args = p.parse_args(argv)
-    if args.quick:
-        args.width, args.height, args.repeats, args.pixels = 160, 120, 1, min(args.pixels, 300)
-    from .._config import enable_compilation_cache
-    from .._loader import load_scene
-
-    enable_compilation_cache()
-    rows = []
-    for name in args.scenes:
-        t0 = time.perf_counter()
-        scene = load_scene(scene_path(name), width=args.width, height=args.height)
-        print(f"  {scene.name}: loaded in {time.perf_counter() - t0:.1f} s", flush=True)
-        rows.append(measure_scene(scene, repeats=args.repeats, pixels=args.pixels, seed=args.seed,
-                                  coarsen=args.coarsen, waves=args.waves,
-                                  log=lambda m: print(m, flush=True)))
+    args = apply_quick(p.parse_args(argv))
+    rows = [measure_scene(scene, repeats=args.repeats, pixels=args.pixels, seed=args.seed,
+                          coarsen=args.coarsen, waves=args.waves, log=lambda m: print(m, flush=True))
+            for scene in loaded_scenes(args)]
     print()
     print(markdown_table(rows, COLUMNS))
     print("\nThe paper (C++, one core of a 2.33 GHz CPU, 640x480):\n")
