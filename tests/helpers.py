@@ -1,6 +1,7 @@
 """Small scenes built through the public API, shared by several test files."""
 
 import numpy as np
+import trimesh
 
 import jaxcuts as jc
 
@@ -26,3 +27,36 @@ def plane_scene(lights, *, occluder=False, material=None, size=64, camera_height
     cam = jc.Camera(eye=eye or (0, camera_height, 0), target=(0, 0, 0), up=(0, 0, -1), fov_deg=60.0,
                     width=size, height=size)
     return jc.Scene(meshes=meshes, lights=lights, camera=cam)
+
+
+def three_kinds_scene(seed=0, size=(40, 30), counts=(15, 25, 8), sphere_subdivisions=2):
+    """A floor, a box and a glossy ball lit by random omni, oriented and directional lights.
+
+    `counts` = (omni, oriented, directional). Returns ``(scene, meshes)``.
+    """
+    rng = np.random.default_rng(seed)
+    fv, ff = quad((0, 0, 0), 3.0)
+    box = trimesh.creation.box(extents=(1, 1, 1))
+    box.apply_translation((0.4, 0.5, -0.3))
+    sph = trimesh.creation.icosphere(subdivisions=sphere_subdivisions, radius=0.6)
+    sph.apply_translation((-1.0, 0.6, 0.5))
+    meshes = [
+        jc.Mesh(fv, ff, material=jc.Diffuse((0.6, 0.55, 0.5)), name="floor"),
+        jc.Mesh(box.vertices, box.faces, material=jc.Diffuse((0.2, 0.5, 0.8)), name="box"),
+        jc.Mesh(sph.vertices, sph.faces, material=jc.BlinnPhong((0.5, 0.2, 0.2), (0.4, 0.4, 0.4), 30.0),
+                name="ball"),
+    ]
+    n_omni, n_oriented, n_dir = counts
+    n = n_omni + n_oriented
+    pos = rng.uniform((-2.5, 1.5, -2.5), (2.5, 3.0, 2.5), (n, 3))
+    nrm = rng.normal(size=(n, 3))
+    nrm[:, 1] = -np.abs(nrm[:, 1]) - 0.5
+    dirs = rng.normal(size=(n_dir, 3))
+    dirs[:, 1] = np.abs(dirs[:, 1]) + 0.2
+    lights = jc.Lights.concat([
+        jc.Lights.omni(pos[:n_omni], rng.uniform(0.2, 1.0, (n_omni, 3))),
+        jc.Lights.oriented(pos[n_omni:], nrm[n_omni:], rng.uniform(0.2, 1.0, (n_oriented, 3))),
+        jc.Lights.directional(dirs, rng.uniform(0.05, 0.2, (n_dir, 3))),
+    ])
+    cam = jc.Camera(eye=(3.5, 3.0, 4.5), target=(0, 0.4, 0), width=size[0], height=size[1], fov_deg=50)
+    return jc.Scene(meshes=meshes, lights=lights, camera=cam), meshes

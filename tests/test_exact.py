@@ -6,35 +6,11 @@ from trimesh.ray.ray_triangle import RayMeshIntersector
 
 import jaxcuts as jc
 from conftest import relative_luminance_error
-from helpers import quad
+from helpers import three_kinds_scene
 
 
 def _scene(seed=0):
-    rng = np.random.default_rng(seed)
-    fv, ff = quad((0, 0, 0), 3.0)
-    box = trimesh.creation.box(extents=(1, 1, 1))
-    box.apply_translation((0.4, 0.5, -0.3))
-    sph = trimesh.creation.icosphere(subdivisions=2, radius=0.6)
-    sph.apply_translation((-1.0, 0.6, 0.5))
-    meshes = [
-        jc.Mesh(fv, ff, material=jc.Diffuse((0.6, 0.55, 0.5)), name="floor"),
-        jc.Mesh(box.vertices, box.faces, material=jc.Diffuse((0.2, 0.5, 0.8)), name="box"),
-        jc.Mesh(sph.vertices, sph.faces, material=jc.BlinnPhong((0.5, 0.2, 0.2), (0.4, 0.4, 0.4), 30.0),
-                name="ball"),
-    ]
-    n = 40
-    pos = rng.uniform((-2.5, 1.5, -2.5), (2.5, 3.0, 2.5), (n, 3))
-    nrm = rng.normal(size=(n, 3))
-    nrm[:, 1] = -np.abs(nrm[:, 1]) - 0.5
-    dirs = rng.normal(size=(8, 3))
-    dirs[:, 1] = np.abs(dirs[:, 1]) + 0.2
-    lights = jc.Lights.concat([
-        jc.Lights.omni(pos[:15], rng.uniform(0.2, 1.0, (15, 3))),
-        jc.Lights.oriented(pos[15:], nrm[15:], rng.uniform(0.2, 1.0, (25, 3))),
-        jc.Lights.directional(dirs, rng.uniform(0.05, 0.2, (8, 3))),
-    ])
-    cam = jc.Camera(eye=(3.5, 3.0, 4.5), target=(0, 0.4, 0), width=40, height=30, fov_deg=50)
-    return jc.Scene(meshes=meshes, lights=lights, camera=cam), meshes
+    return three_kinds_scene(seed)
 
 
 def _brute_force(meshes, lights, p, n, wo, mats, diag):

@@ -11,10 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import trimesh
 
 import jaxcuts as jc
-from helpers import quad
+from helpers import three_kinds_scene
 from jaxcuts import _shading as sh
 from jaxcuts._radiometry import contribution
 from jaxcuts._render import gbuffer
@@ -22,31 +21,7 @@ from jaxcuts._tree import tree_for
 
 
 def _scene(seed=0, size=(24, 18)):
-    rng = np.random.default_rng(seed)
-    fv, ff = quad((0, 0, 0), 3.0)
-    box = trimesh.creation.box(extents=(1, 1, 1))
-    box.apply_translation((0.4, 0.5, -0.3))
-    sph = trimesh.creation.icosphere(subdivisions=1, radius=0.6)
-    sph.apply_translation((-1.0, 0.6, 0.5))
-    meshes = [
-        jc.Mesh(fv, ff, material=jc.Diffuse((0.6, 0.55, 0.5)), name="floor"),
-        jc.Mesh(box.vertices, box.faces, material=jc.Diffuse((0.2, 0.5, 0.8)), name="box"),
-        jc.Mesh(sph.vertices, sph.faces, material=jc.BlinnPhong((0.5, 0.2, 0.2), (0.4, 0.4, 0.4), 30.0),
-                name="ball"),
-    ]
-    n = 48
-    pos = rng.uniform((-2.5, 1.5, -2.5), (2.5, 3.0, 2.5), (n, 3))
-    nrm = rng.normal(size=(n, 3))
-    nrm[:, 1] = -np.abs(nrm[:, 1]) - 0.5
-    dirs = rng.normal(size=(6, 3))
-    dirs[:, 1] = np.abs(dirs[:, 1]) + 0.2
-    lights = jc.Lights.concat([
-        jc.Lights.omni(pos[:16], rng.uniform(0.2, 1.0, (16, 3))),
-        jc.Lights.oriented(pos[16:], nrm[16:], rng.uniform(0.2, 1.0, (32, 3))),
-        jc.Lights.directional(dirs, rng.uniform(0.05, 0.2, (6, 3))),
-    ])
-    cam = jc.Camera(eye=(3.5, 3.0, 4.5), target=(0, 0.4, 0), width=size[0], height=size[1], fov_deg=50)
-    return jc.Scene(meshes=meshes, lights=lights, camera=cam)
+    return three_kinds_scene(seed, size, counts=(16, 32, 6), sphere_subdivisions=1)[0]
 
 
 def _points(scene, spp=1):
