@@ -91,14 +91,20 @@ def area_lights(scene, name: str, shape: str, n: int, samples: int, seed: int = 
 
 
 def run_methods(scene, methods, *, pixels=None, options=None):
-    """Render `scene` with each method; returns ``{method: stats}`` (and the images)."""
+    """Render `scene` with each method; returns ``{method: stats}`` (and the images).
+
+    The spatial method's over-split count (a statistic: it evaluates every cut node's parent at the
+    point again) is switched off, so the timed render is the method's own work, as in Table 2.
+    """
     import jaxcuts as jc
     from jaxcuts._scene import SceneError
 
     out, images = {}, {}
     for m in methods:
+        opts = dict(count_over_split=False) if m == "spatial" else {}
+        opts.update((options or {}).get(m, {}))
         try:
-            r = jc.render(scene, m, pixels=pixels, **(options or {}).get(m, {}))
+            r = jc.render(scene, m, pixels=pixels, **opts)
         except SceneError as e:
             if "not available" in str(e):
                 continue
