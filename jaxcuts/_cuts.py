@@ -1127,6 +1127,23 @@ def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error
 # The render method
 # --------------------------------------------------------------------------------------------
 
+def tree_and_visibility(ctx):
+    """What every cut-based method needs from a `RenderContext`: the scene's cached light tree for
+    the render's seed, the seconds it took to get it, and the Embree visibility function of
+    `search` (``visibility(x, n, light_index) -> bool``)."""
+    from ._tree import tree_for
+
+    t0 = time.perf_counter()
+    tree = tree_for(ctx.scene, int(ctx.options.get("seed", 0)))
+    t_tree = time.perf_counter() - t0
+    lights, tracer = ctx.scene.lights, ctx.tracer
+
+    def visibility(x, n, li):
+        return tracer.visible(x, n, lights, li)
+
+    return tree, t_tree, visibility
+
+
 def render_lightcuts(ctx):
     """`method="lightcuts"`: a full cut search per shading point (DESIGN.md §3).
 
@@ -1141,19 +1158,12 @@ def render_lightcuts(ctx):
     `shading_function` repeats the (deterministic) search to recover them.
     """
     from ._render import CutSet, MethodOutput
-    from ._tree import tree_for
 
     scene = ctx.scene
     opts = ctx.options
-    t0 = time.perf_counter()
-    tree = tree_for(scene, int(opts.get("seed", 0)))
-    t_tree = time.perf_counter() - t0
+    tree, t_tree, visibility = tree_and_visibility(ctx)
     lights = scene.lights
-    tracer = ctx.tracer
     keep = bool(opts.get("keep_cuts", False))
-
-    def visibility(x, n, li):
-        return tracer.visible(x, n, lights, li)
 
     res = search(tree, lights, ctx.points, scene.material_table, visibility,
                  error_ratio=float(opts.get("error_ratio", 0.02)), max_cut=int(opts.get("max_cut", 1000)),

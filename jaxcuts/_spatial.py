@@ -1004,23 +1004,15 @@ def render_spatial(ctx):
     cluster's initial-cut steps, ``steps(cluster) / size(cluster)``: so ``search_steps_mean`` is
     the total work per point, comparable with Lightcuts'), `search_steps_points` (the point's own
     steps only: ``search_steps_points_mean``), `shadow_rays`, `error_bound`, `over_split`,
-    `cluster` (its mean in the stats means nothing).
+    `cluster` (an id per point: mapped per pixel, not averaged).
     """
-    import time
-
+    from ._cuts import tree_and_visibility
     from ._render import MethodOutput
-    from ._tree import tree_for
 
     scene = ctx.scene
     opts = ctx.options
-    t0 = time.perf_counter()
-    tree = tree_for(scene, int(opts.get("seed", 0)))
-    t_tree = time.perf_counter() - t0
+    tree, t_tree, visibility = tree_and_visibility(ctx)
     lights = scene.lights
-    tracer = ctx.tracer
-
-    def visibility(x, n, li):
-        return tracer.visible(x, n, lights, li)
 
     res = spatial_search(tree, lights, ctx.points, scene.material_table, visibility, scene.bbox,
                          error_ratio=float(opts.get("error_ratio", 0.02)),
