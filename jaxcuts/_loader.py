@@ -452,17 +452,10 @@ def _material(table: dict, where: str, default=None):
 def _transform(mesh: dict, where: str, v: np.ndarray, f: np.ndarray):
     if "transform" not in mesh:
         return v, f
-    t = mesh["transform"]
-    w = f"{where}.transform"
-    _check_fields(t, TRANSFORM_FIELDS, w)
-    scale = _vector(t, "scale", w, default=(1.0, 1.0, 1.0), allow_scalar=True)
-    if np.any(scale == 0):
-        raise _Err(f"{w}.scale: must be non-zero, got {scale.tolist()}")
-    angle = _number(t, "rotate_deg", w, default=0.0)
-    axis = _vector(t, "axis", w, default=(0.0, 1.0, 0.0), nonzero=True)
-    translate = _vector(t, "translate", w, default=(0.0, 0.0, 0.0))
-    v = proc.transform(v, scale=scale, rotate_deg=angle, axis=axis, translate=translate)
-    if np.prod(np.sign(scale)) < 0:  # a mirror keeps outward normals outward
+    matrix = _matrix(mesh["transform"], f"{where}.transform")
+    lin = matrix[:3, :3]
+    v = (np.asarray(v, np.float64) @ lin.T + matrix[:3, 3]).astype(np.float32)
+    if np.linalg.det(lin) < 0:  # a mirror keeps outward normals outward
         f = f[:, ::-1].copy()
     return v, f
 
