@@ -558,6 +558,15 @@ def _sibling_parents(tree, rows: np.ndarray) -> np.ndarray:
     return out
 
 
+def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """A copy of the padded cuts `cut` whose rows `which` are replaced by `rows` (widened as needed)."""
+    out = np.full((len(cut), max(cut.shape[1], rows.shape[1])), -1, np.int32)
+    out[:, :cut.shape[1]] = cut
+    out[which] = -1
+    out[which, :rows.shape[1]] = rows
+    return out
+
+
 def _merge_siblings(tree, rows: np.ndarray, merge_parents: np.ndarray) -> np.ndarray:
     """Replace, in each row, the two children of every parent of `merge_parents[row]` by the
     parent; rows stay packed to the left."""
@@ -694,11 +703,7 @@ def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, clus
     merge = np.where(all_ok, cand, -1)
     evaluated = np.add.reduceat((rows >= 0).sum(1), start)
     new_rows = _merge_siblings(tree, cuts.cut[uc], merge)
-    width = max(cuts.cut.shape[1], new_rows.shape[1])
-    cut = np.full((len(cuts.cut), width), -1, np.int32)
-    cut[:, :cuts.cut.shape[1]] = cuts.cut
-    cut[uc] = -1
-    cut[uc, :new_rows.shape[1]] = new_rows
+    cut = _replace_rows(cuts.cut, uc, new_rows)
     size = cuts.size.copy()
     size[uc] = (new_rows >= 0).sum(1)
     steps = cuts.steps.copy()
@@ -768,11 +773,7 @@ def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut):
     if len(uc) == 0:
         return cuts, 0
     rows = meet_of_cuts(tree, final_cut, grp, len(uc))
-    width = max(cuts.cut.shape[1], rows.shape[1])
-    cut = np.full((len(cuts.cut), width), -1, np.int32)
-    cut[:, :cuts.cut.shape[1]] = cuts.cut
-    cut[uc] = -1
-    cut[uc, :rows.shape[1]] = rows
+    cut = _replace_rows(cuts.cut, uc, rows)
     size = cuts.size.copy()
     new_size = (rows >= 0).sum(1).astype(np.int32)
     changed = int(np.sum(new_size != size[uc]))
