@@ -82,10 +82,6 @@ SPLIT_FRACTION = 0.5
 _MIN_PAIRS = 256
 PAIR_CALL = 1 << 14
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
-# Trace a pass's shadow rays on a background thread while the kernels evaluate the children.
-# Off by default: on the 2-core development machine Embree's and XLA's threads then compete for
-# the same cores and the render was ~5 % slower (same image); worth trying with 4+ cores.
-OVERLAP_RAYS = False
 
 
 # --------------------------------------------------------------------------------------------
@@ -121,7 +117,10 @@ class TreeArrays(NamedTuple):
 
     `lpos`, `lnormal`: position and normal of each node's representative light. `packed`
     ``(M, 24)`` float32 holds, per node, everything a bound and an estimate read (columns
-    `PACK_*`), so that a kernel gathers one contiguous row per node instead of eleven arrays.
+    `PACK_*`); `cols` is its transpose ``(24, M)``, one contiguous array per column, which the
+    search kernels gather from: a gather per column gives XLA:CPU 1-D operands, on which it
+    vectorizes the bound (a row gather is one load per node, but the columns of the gathered rows are
+    strided and the fused bound then runs scalar code: 2-3x slower, measured on the temple).
     """
 
     kind: jnp.ndarray
@@ -136,6 +135,7 @@ class TreeArrays(NamedTuple):
     lpos: jnp.ndarray
     lnormal: jnp.ndarray
     packed: jnp.ndarray
+    cols: jnp.ndarray
 
 
 # Columns of `TreeArrays.packed`.
@@ -174,7 +174,8 @@ def tree_arrays(tree, lights) -> TreeArrays:
     packed[:, PACK_COS] = cols["cone_cos"]
     packed[:, PACK_KIND] = cols["kind"]
     packed[:, PACK_LEAF] = cols["left"] < 0
-    arrays = TreeArrays(**{k: jnp.asarray(v) for k, v in cols.items()}, packed=jnp.asarray(packed))
+    arrays = TreeArrays(**{k: jnp.asarray(v) for k, v in cols.items()}, packed=jnp.asarray(packed),
+                        cols=jnp.asarray(np.ascontiguousarray(packed.T)))
     try:
         object.__setattr__(tree, "_jax_arrays", (lights, arrays))
     except (AttributeError, TypeError):  # pragma: no cover - a tree type without a __dict__
@@ -244,37 +245,63 @@ def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnorm
     return tuple((albedo[k] / jnp.pi) * factor * intensity[k] for k in range(3))
 
 
-def _evaluate_flat(tree: TreeArrays, node, point, extra, visible, bound_fn, glossy: bool,
-                   oriented: bool):
-    """`evaluate_nodes` for flat pairs: `node` (K,), packed `point` rows (K, 16), `extra` (K, ...),
-    `visible` (K,). The default bound and the estimate run on 1-D components (one contiguous row
-    per component: see `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the
-    usual `PointData` / `NodeData` arrays.
+def _gather_columns(table, index, which):
+    """``table[c][index]`` for each column `c` in `which` (a dict name -> column), as 1-D gathers
+    of contiguous columns, kept apart from their consumers (`optimization_barrier`) so that the
+    fused arithmetic reads contiguous operands and is vectorized by XLA:CPU."""
+    return {k: table[c][index] for k, c in which.items()}
 
-    **Returns:** bound (K,), estimate (K, 3).
+
+def _tree_columns(tree: TreeArrays, node, oriented: bool, custom: bool):
+    """The tree columns a bound and an estimate read at `node` (any shape; -1 reads node 0)."""
+    nd = jnp.maximum(node, 0)
+    which = {f"{name}{k}": c + k for name, c in (("bmin", PACK_BMIN), ("bmax", PACK_BMAX),
+                                                   ("i", PACK_I), ("lpos", PACK_LPOS),
+                                                   ("lnrm", PACK_LNRM)) for k in range(3)}
+    which.update(kind=PACK_KIND, leaf=PACK_LEAF)
+    if oriented or custom:
+        which.update({f"axis{k}": PACK_AXIS + k for k in range(3)}, cos=PACK_COS)
+    return _gather_columns(tree.cols, nd, which)
+
+
+def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glossy: bool,
+                   oriented: bool, return_columns: bool = False):
+    """`evaluate_nodes` on columns: `node` int (any shape S), `pcols` the 16 point columns of
+    `_pack_points` (a tuple of arrays broadcasting to S), `extra` ``S + (...)`` (only for a custom
+    `bound_fn`), `visible` (S,). The default bound and the estimate run on 1-D components (see
+    `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the usual `PointData` /
+    `NodeData` arrays.
+
+    **Returns:** bound ``S``, estimate: a tuple of three ``S`` arrays (R, G, B); with
+    `return_columns`, also the dict of the tree columns gathered at `node`.
     """
-    rows = tree.packed[jnp.maximum(node, 0)]
-    cols, pcols = jax.lax.optimization_barrier((rows.T, point.T))
-    vec = lambda c: (cols[c], cols[c + 1], cols[c + 2])  # noqa: E731
+    cols = _tree_columns(tree, node, oriented, bound_fn is not None)
+    cols, pcols = jax.lax.optimization_barrier((cols, tuple(pcols)))
+    vec = lambda name: (cols[name + "0"], cols[name + "1"], cols[name + "2"])  # noqa: E731
     pvec = lambda c: (pcols[c], pcols[c + 1], pcols[c + 2])  # noqa: E731
-    kind = cols[PACK_KIND].astype(jnp.int32)
+    kind = cols["kind"].astype(jnp.int32)
     x, n, wo, albedo, specular, exponent = (pvec(0), pvec(3), pvec(6), pvec(9), pvec(12),
                                             pcols[15])
     if bound_fn is None:
-        bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec(PACK_BMIN),
-                                       vec(PACK_BMAX), vec(PACK_AXIS), cols[PACK_COS], vec(PACK_I),
+        axis = vec("axis") if oriented else (0.0, 0.0, 1.0)
+        bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
+                                       vec("bmax"), axis, cols.get("cos", 1.0), vec("i"),
                                        glossy=glossy, oriented=oriented)
     else:
-        nd = NodeData(kind, rows[:, PACK_BMIN:PACK_BMIN + 3], rows[:, PACK_BMAX:PACK_BMAX + 3],
-                      rows[:, PACK_AXIS:PACK_AXIS + 3], rows[:, PACK_COS], rows[:, PACK_I:PACK_I + 3])
-        bound = bound_fn(_unpack_points(point, extra), nd)
+        shape = jnp.shape(node)
+        stack = lambda v: jnp.broadcast_to(jnp.stack(jnp.broadcast_arrays(*v), -1), shape + (3,))  # noqa: E731
+        pt = PointData(stack(x), stack(n), stack(wo), stack(albedo), stack(specular),
+                       jnp.broadcast_to(exponent, shape), extra)
+        nd = NodeData(kind, stack(vec("bmin")), stack(vec("bmax")), stack(vec("axis")), cols["cos"],
+                      stack(vec("i")))
+        bound = bound_fn(pt, nd)
     empty = node < 0
-    bound = jnp.where(empty | (cols[PACK_LEAF] > 0), 0.0, bound)
-    est = _estimate_components(x, n, wo, albedo, specular, exponent, kind, vec(PACK_LPOS),
-                               vec(PACK_LNRM), vec(PACK_I), jnp.asarray(visible, jnp.float32),
+    bound = jnp.where(empty | (cols["leaf"] > 0), 0.0, bound)
+    est = _estimate_components(x, n, wo, albedo, specular, exponent, kind, vec("lpos"),
+                               vec("lnrm"), vec("i"), jnp.asarray(visible, jnp.float32),
                                glossy=glossy)
-    est = jnp.stack([jnp.where(empty, 0.0, c) for c in est], axis=-1)
-    return bound, est
+    est = tuple(jnp.where(empty, 0.0, c) for c in est)
+    return (bound, est, cols) if return_columns else (bound, est)
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,12 +317,12 @@ class Pool(NamedTuple):
     the donated device state costs more in XLA:CPU's scatters than the per-pass copy of the bounds.)
     """
 
-    point: jnp.ndarray  # (ROWS, 16) float32: x, n, wo, albedo, specular, exponent (`_pack_points`)
+    point: jnp.ndarray  # (16, ROWS) float32 columns: x, n, wo, albedo, specular, exponent
     extra: jnp.ndarray  # (ROWS, ...) caller's per-point data for `bound_fn`
 
 
 def _pack_points(x, n, wo, albedo, specular, exponent):
-    """Point attributes as rows of 16 floats (one gather per point in the kernels)."""
+    """Point attributes as rows of 16 floats: x, n, wo, albedo, specular, exponent."""
     return np.concatenate([x, n, wo, albedo, specular, np.asarray(exponent)[:, None]],
                           axis=1).astype(np.float32)
 
@@ -306,7 +333,7 @@ def _unpack_points(p, extra) -> PointData:
 
 
 def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
-    return Pool(point=jnp.zeros((rows, 16), jnp.float32),
+    return Pool(point=jnp.zeros((16, rows), jnp.float32),
                 extra=jnp.zeros((rows,) + tuple(extra_shape), extra_dtype))
 
 
@@ -347,33 +374,64 @@ def _select(bound, total, count, error_ratio, *, rows: int, cap: int, max_cut: i
     return sel, any_cand
 
 
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
-def _apply(pool: Pool, tree: TreeArrays, row, children, vis, *, bound_fn, glossy: bool,
-           oriented: bool):
-    """One pass, part 2: bounds ``(size, 2)`` and estimates ``(size, 2, 3)`` of the children
-    ``(size, 2)`` of the splits at pool rows `row`, with visibilities `vis` ``(size, 2)``."""
-    size = row.shape[0]
-    point = jnp.repeat(pool.point[row], 2, axis=0)
-    extra = jnp.repeat(pool.extra[row], 2, axis=0)
-    bnd, est = _evaluate_flat(tree, children.reshape(-1), point, extra, vis.reshape(-1), bound_fn,
-                              glossy, oriented)
-    return bnd.reshape(size, 2), est.reshape(size, 2, 3)
+def _shadow_rays(x, n, kind, lpos, lnormal, eps):
+    """`jaxcuts._embree.Tracer.shadow_rays` on component tuples (same operations): origin
+    ``x + eps n``, unit direction to the light, length ``|p - origin| - eps`` (directional lights:
+    their direction and an infinite length). **Returns:** origin, direction ``(K, 3)``, tmax ``(K,)``."""
+    origin = tuple(n[k] * eps + x[k] for k in range(3))
+    to = tuple(lpos[k] - origin[k] for k in range(3))
+    dist = jnp.sqrt(to[0] * to[0] + to[1] * to[1] + to[2] * to[2])
+    inv = 1.0 / jnp.maximum(dist, 1e-30)
+    directional = kind == DIRECTIONAL
+    direction = tuple(jnp.where(directional, lnormal[k], to[k] * inv) for k in range(3))
+    tmax = jnp.where(directional, jnp.inf, dist - eps)
+    return jnp.stack(origin, -1), jnp.stack(direction, -1), tmax
+
+
+@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
+def _apply(pool: Pool, tree: TreeArrays, row, children, vis, eps, *, bound_fn, glossy: bool,
+           oriented: bool, rays: bool):
+    """One pass, part 2: bounds ``(2, size)`` and estimates (three ``(2, size)`` channels) of the
+    children ``(2, size)`` of the splits at pool rows `row` ``(size,)``, with visibilities `vis`
+    ``(2, size)``. Each split's point columns are gathered once and shared by its two children.
+
+    With `rays`, also the shadow rays (`_shadow_rays`, offset `eps`) from each point to the
+    representative of its second child (``children[1]``: the child whose representative is new),
+    so that the host hands them to Embree as they are.
+    """
+    pcols = tuple(c[None, :] for c in _gather_columns(pool.point, row, dict(enumerate(range(16)))).values())
+    extra = None
+    if bound_fn is not None:
+        extra = pool.extra[row]
+        extra = jnp.broadcast_to(extra[None], (2,) + extra.shape)
+    # the channels stay separate outputs: a stacked (3, ...) output is not vectorized by XLA:CPU
+    bnd, est, cols = _evaluate_flat(tree, children, pcols, extra, vis, bound_fn, glossy, oriented,
+                                    return_columns=True)
+    if not rays:
+        return bnd, est, None
+    ray = _shadow_rays(tuple(pcols[k][0] for k in range(3)), tuple(pcols[3 + k][0] for k in range(3)),
+                       cols["kind"][1].astype(jnp.int32), tuple(cols[f"lpos{k}"][1] for k in range(3)),
+                       tuple(cols[f"lnrm{k}"][1] for k in range(3)), eps)
+    return bnd, est, ray
 
 
 @functools.partial(jax.jit, donate_argnums=(0,))
 def _admit(pool: Pool, row, point, extra):
-    """Write the attributes of admitted points into pool rows `row` (out of range: padding)."""
+    """Write the attributes of admitted points (rows of 16) into pool rows `row` (out of range:
+    padding)."""
     d = dict(mode="drop")
-    return Pool(point=pool.point.at[row].set(point, **d), extra=pool.extra.at[row].set(extra, **d))
+    return Pool(point=pool.point.at[:, row].set(point.T, **d), extra=pool.extra.at[row].set(extra, **d))
 
 
 @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
 def _evaluate_pairs(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
                     oriented: bool):
     """Bounds ``(K,)`` and estimates ``(K, 3)`` of flat (point, node) pairs: `node` ``(K,)``,
-    packed `point` rows ``(K, 16)``, `extra` ``(K, ...)``, `vis` ``(K,)`` (the initial frontiers:
-    only their filled slots)."""
-    return _evaluate_flat(tree, node, point, extra, vis, bound_fn, glossy, oriented)
+    packed `point` rows ``(K, 16)`` (`_pack_points`), `extra` ``(K, ...)``, `vis` ``(K,)`` (the
+    initial frontiers: only their filled slots)."""
+    pcols = tuple(point[:, c] for c in range(16))
+    bnd, est = _evaluate_flat(tree, node, pcols, extra, vis, bound_fn, glossy, oriented)
+    return bnd, jnp.stack(est, axis=-1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -396,8 +454,8 @@ class CutResult:
     - `unsplit` (n,) int32 (``count_unsplit=True``): how many nodes of the point's initial frontier
       are still in its final cut (never split; the roots when no frontier was given), else None.
     - `stats`: ``time_search_s`` (JAX kernels: selection, evaluation of bounds and estimates),
-      ``time_visibility_s`` (`visibility_fn`; with `OVERLAP_RAYS` only the time spent waiting for
-      it), ``time_shading_s`` (summing the cut estimates into
+      ``time_visibility_s`` (`visibility_fn`, or Embree on the rays the kernels built),
+      ``time_shading_s`` (summing the cut estimates into
       radiance: the estimates themselves are computed with the bounds, in the same kernels),
       ``time_overhead_s`` (host bookkeeping: compaction, mirrors, queues), ``compile_s`` (calls
       that compiled), ``passes``, ``shadow_rays``, ``points``, ``capacities``.
@@ -530,7 +588,9 @@ class _Search:
         self.initial: np.ndarray | None = None  # (chunk, kpad) initial frontiers, slot order
         self.chunk0 = 0  # first point of the chunk `initial` belongs to
         self.passes = 0
-        self._executor = None
+        # an Embree-backed visibility: the pass kernels build the shadow rays themselves
+        self.tracer = getattr(vis_fn, "tracer", None) if use_visibility else None
+        self.ray_eps = jnp.float32(getattr(vis_fn, "ray_epsilon", 0.0))
         self._ones: dict[int, jnp.ndarray] = {}
 
     def visible(self, pid, light):
@@ -539,40 +599,21 @@ class _Search:
         self.clock.t["visibility"] += time.perf_counter() - t0
         return v
 
-    def visible_async(self, pid, light):
-        """`visible` on a background thread when `OVERLAP_RAYS` (else now): returns a future
-        (see `wait_visible`)."""
-        if not OVERLAP_RAYS:
-            from concurrent.futures import Future
-            fut = Future()
-            fut.set_result(self.visible(pid, light))
-            return fut
-        if self._executor is None:
-            from concurrent.futures import ThreadPoolExecutor
-            self._executor = ThreadPoolExecutor(1, thread_name_prefix="jaxcuts-rays")
-        x, n = self.pos[pid], self.nrm[pid]
-        return self._executor.submit(lambda: np.asarray(self.vis_fn(x, n, light), bool))
-
-    def wait_visible(self, fut):
-        """The result of `visible_async`; the time spent waiting counts as visibility."""
+    def unoccluded(self, origin, direction, tmax):
+        """Visibility of the shadow rays the kernels built (`_apply` with a tracer)."""
         t0 = time.perf_counter()
-        v = fut.result()
+        v = self.tracer.unoccluded(origin, direction, tmax)
         self.clock.t["visibility"] += time.perf_counter() - t0
         return v
 
     def all_visible(self, size: int):
         v = self._ones.get(size)
         if v is None:
-            v = self._ones[size] = jnp.ones((size, 2), bool)
+            v = self._ones[size] = jnp.ones((2, size), bool)
         return v
 
-    def close(self):
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
-
     def ensure_pool(self, rows: int):
-        if self.pool is None or self.pool.point.shape[0] < rows:
+        if self.pool is None or self.pool.point.shape[1] < rows:
             self.pool = _empty_pool(rows, self.extra.shape[1:], self.extra.dtype)
 
 
@@ -617,9 +658,8 @@ class _Rows:
         w = int(self.count[r].max())
         valid = self._valid(r, w)
         p = self.pid[r]
-        est = np.where(valid[..., None], self.est[r, :w], 0).astype(np.float64)
-        s.radiance[p] = est.sum(axis=1)
-        s.error_bound[p] = np.where(valid, self.bound[r, :w], 0).astype(np.float64).sum(axis=1)
+        s.radiance[p] = self.total[r]  # the running float64 sum of the cut's estimates
+        s.error_bound[p] = np.where(valid, self.bound[r, :w], 0).sum(axis=1, dtype=np.float64)
         s.cut_size[p] = self.count[r]
         s.steps[p] = self.steps[r]
         s.rays[p] = self.rays[r]
@@ -676,7 +716,7 @@ def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) ->
     h.total[r] = q.est[sl].astype(np.float64).sum(axis=1)
     h.count[r], h.steps[r], h.rays[r] = q.count[sl], q.steps[sl], q.rays[sl]
     h.pid[r] = ids
-    oob = s.pool.point.shape[0]
+    oob = s.pool.point.shape[1]
     kr = _bucket16(k, 64, oob)
     s.pool = s.clock.jax(_admit, s.pool, _pad_rows(r.astype(np.int32), kr, oob),
                          _pad_rows(s.point[ids], kr), _pad_rows(s.extra[ids], kr))
@@ -739,14 +779,17 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                 orig = slot < k_init
                 orig[orig] = s.initial[pid[orig] - s.chunk0, slot[orig]] == parent[orig]
                 np.subtract.at(s.unsplit, pid[orig], 1)
-            # the shadow rays run in the background (Embree releases the GIL) while the kernels
-            # evaluate the children as visible; the invisible estimates are zeroed afterwards
-            # (exactly what the kernel gives for V = 0: its estimate is linear in V)
-            fut = s.visible_async(pid, s.rep[new]) if s.use_visibility else None
-            children = np.stack([keep, new], axis=1).astype(np.int32)
+            # the kernels evaluate the children as visible and the invisible estimates are zeroed
+            # afterwards (exactly what the kernel gives for V = 0: its estimate is linear in V)
+            children = np.stack([keep, new]).astype(np.int32)  # (2, m)
             vis_keep = h.vis_f[src]
             est = np.empty((m, 2, 3), np.float32)
             bnd = np.empty((m, 2), np.float32)
+            rays = s.tracer is not None
+            if rays:  # the kernels build the new representatives' shadow rays
+                r_org = np.empty((m, 3), np.float32)
+                r_dir = np.empty((m, 3), np.float32)
+                r_len = np.empty(m, np.float32)
             # diffuse points take the kernel without the glossy lobe (several times cheaper)
             glossy = s.point_glossy[pid]
             for flag in (False, True):
@@ -758,15 +801,26 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                     n_sub = len(sub)
                 for a, e, size in _pair_chunks(n_sub):
                     part = slice(a, e) if sub is None else sub[a:e]
-                    bb, ee = clock.jax(
+                    k = e - a
+                    bb, ee, ray = clock.jax(
                         _apply, s.pool, s.tarr, _pad_rows(pb[part].astype(np.int32), size),
-                        _pad_rows(children[part], size), s.all_visible(size),
-                        bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented)
-                    est[part] = np.asarray(ee)[:e - a]
-                    bnd[part] = np.asarray(bb)[:e - a]
+                        _pad_rows(children[:, part].T, size).T, s.all_visible(size), s.ray_eps,
+                        bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
+                    for c in range(3):
+                        est[part, :, c] = np.asarray(ee[c])[:, :k].T
+                    bnd[part] = np.asarray(bb)[:, :k].T
+                    if rays:
+                        r_org[part] = np.asarray(ray[0])[:k]
+                        r_dir[part] = np.asarray(ray[1])[:k]
+                        r_len[part] = np.asarray(ray[2])[:k]
                 if sub is None:
                     break
-            vis_new = s.wait_visible(fut) if fut is not None else np.ones(m, bool)
+            if rays:
+                vis_new = s.unoccluded(r_org, r_dir, r_len)
+            elif s.use_visibility:
+                vis_new = s.visible(pid, s.rep[new])
+            else:
+                vis_new = np.ones(m, bool)
             est[~vis_keep, 0] = 0.0
             est[~vis_new, 1] = 0.0
             e_parent = h.est_f[src].astype(np.float64)
@@ -991,7 +1045,6 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                 break
             q = _level(s, q, cap, li == len(caps) - 1)
         assert q is None, "points left over after the last capacity level"
-    s.close()
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
@@ -1136,12 +1189,9 @@ def tree_and_visibility(ctx):
     t0 = time.perf_counter()
     tree = tree_for(ctx.scene, int(ctx.options.get("seed", 0)))
     t_tree = time.perf_counter() - t0
-    lights, tracer = ctx.scene.lights, ctx.tracer
+    from ._embree import LightVisibility
 
-    def visibility(x, n, li):
-        return tracer.visible(x, n, lights, li)
-
-    return tree, t_tree, visibility
+    return tree, t_tree, LightVisibility(ctx.tracer, ctx.scene.lights)
 
 
 def render_lightcuts(ctx):

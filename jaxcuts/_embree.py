@@ -202,17 +202,39 @@ class Tracer:
         """Visibility (bool) between points `x` (normals `n`) and lights `light_index` of `lights`."""
         li = np.asarray(light_index)
         kind, lpos, lnormal = self._light_arrays(lights)
-        origin, direction, tmax = self.shadow_rays(x, n, kind[li], lpos[li], lnormal[li])
+        return self.unoccluded(*self.shadow_rays(x, n, kind[li], lpos[li], lnormal[li]))
+
+    def unoccluded(self, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarray) -> np.ndarray:
+        """Visibility (bool) of shadow rays built as `shadow_rays` builds them (a ray of length
+        ``tmax <= 0``, a light closer than ``eps``, counts as blocked)."""
         ok = tmax > 0
         if ok.all():  # the usual case: no mask copies
             return ~self.occluded(origin, direction, tmax)
-        vis = np.zeros(len(li), bool)
+        vis = np.zeros(len(ok), bool)
         vis[ok] = ~self.occluded(origin[ok], direction[ok], tmax[ok])
         return vis
 
     def reset_stats(self):
         self.rays_traced = 0
         self.seconds = 0.0
+
+
+class LightVisibility:
+    """``visibility(x, n, light_index) -> bool`` between shading points and the lights of `lights`
+    (the `visibility_fn` of `jaxcuts._cuts.search`).
+
+    It also exposes its `tracer`: the search then builds the shadow rays of each pass in its own
+    kernels (`ray_epsilon` is the offset ``eps`` of DESIGN.md §1) and hands them to
+    `Tracer.unoccluded`, which skips the numpy construction of `shadow_rays`.
+    """
+
+    def __init__(self, tracer: Tracer, lights):
+        self.tracer = tracer
+        self.lights = lights
+        self.ray_epsilon = float(tracer.eps)
+
+    def __call__(self, x, n, light_index):
+        return self.tracer.visible(x, n, self.lights, light_index)
 
 
 def tracer_for(scene) -> Tracer:
