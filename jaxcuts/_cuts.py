@@ -672,6 +672,7 @@ class _Rows:
     def release(self, r: np.ndarray):
         self.pid[r] = -1
         self.count[r] = 0
+        self.bound[r] = 0.0  # free slots hold bound 0 (`_select_host` reads whole rows)
 
 
 def _pair_chunks(m: int, big: int = PAIR_CALL):
@@ -699,6 +700,29 @@ def _level(s: _Search, q: _Batch, cap: int, last: bool) -> _Batch | None:
         q = _run_pool(s, q, _Rows(rows, cap), overflow, last)
         rows = max(16, rows // 16)
     return _Batch.concat(overflow)
+
+
+def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
+    """`_select` in numpy for the common case: the flat indices of the slots to split (sorted)
+    and `any_cand` per row, or ``(None, None)`` when a row would pass `max_cut` (then `_select`
+    and its fraction ladder decide). The same float32 comparisons as `_select`
+    (``bound > threshold`` and ``bound >= split_fraction * max``); free slots hold bound 0.
+    Cheaper than the kernel on XLA:CPU: no copy of the bounds to the device and back."""
+    bound = h.bound
+    maxb = bound.max(axis=1)
+    total = h.total.astype(np.float32)
+    lum = (np.float32(_LUMA[0]) * total[:, 0] + np.float32(_LUMA[1]) * total[:, 1]
+           + np.float32(_LUMA[2]) * total[:, 2])
+    threshold = np.float32(error_ratio) * lum
+    any_cand = (h.count > 0) & (maxb > threshold)
+    # bound > threshold  <=>  bound >= nextafter(threshold, inf)
+    lo = np.maximum(np.float32(split_fraction) * maxb, np.nextafter(threshold, np.float32(np.inf)))
+    lo[~any_cand] = np.inf
+    idx = np.flatnonzero(bound >= lo[:, None])
+    nsel = np.bincount(idx // h.cap, minlength=h.rows)
+    if np.any(nsel > max_cut - h.count):
+        return None, None
+    return idx, any_cand
 
 
 def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) -> int:
@@ -741,13 +765,17 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
             return None
         if head >= nq and rows >= 256 and n_active <= rows // 16:
             return h.take(np.nonzero(active)[0])  # few points left: a smaller pool is cheaper
-        # ---- select (JAX) and compact (numpy) ---------------------------------------------
-        sel, any_cand = clock.jax(_select, h.bound, h.total.astype(np.float32), h.count,
-                                  s.error_ratio, rows=rows, cap=cap,
-                                  max_cut=s.max_cut, split_fraction=s.split_fraction)
+        # ---- select and compact ------------------------------------------------------------
+        t_sel = time.perf_counter()
+        idx, any_cand = _select_host(h, s.error_ratio, s.max_cut, s.split_fraction)
+        clock.t["search"] += time.perf_counter() - t_sel
+        if idx is None:  # some row would pass max_cut: the kernel's fraction ladder decides
+            sel, any_cand = clock.jax(_select, h.bound, h.total.astype(np.float32), h.count,
+                                      s.error_ratio, rows=rows, cap=cap,
+                                      max_cut=s.max_cut, split_fraction=s.split_fraction)
+            idx = np.flatnonzero(np.asarray(sel))
+            any_cand = np.asarray(any_cand)
         s.passes += 1
-        idx = np.flatnonzero(np.asarray(sel))
-        any_cand = np.asarray(any_cand)
         pb = idx // cap
         # rank of each pair within its row (idx is sorted, so a row's pairs are contiguous)
         first = np.ones(len(pb), bool)
