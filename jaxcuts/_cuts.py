@@ -79,7 +79,6 @@ CHUNK_SLOTS = 1 << 22
 FIRST_CAPACITY = 64
 CAPACITY_GROWTH = 4
 SPLIT_FRACTION = 0.5
-_MIN_PAIRS = 256
 PAIR_CALL = 1 << 14
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -507,15 +506,6 @@ def _pad_rows(a, size, value=0):
     return out
 
 
-def _segment_sum(seg, values, n):
-    """``out[i] = sum(values[seg == i])`` (float64; rows of `values` may be vectors)."""
-    values = np.asarray(values, np.float64)
-    if values.ndim == 1:
-        return np.bincount(seg, values, minlength=n)
-    return np.stack([np.bincount(seg, values[:, k], minlength=n) for k in range(values.shape[1])],
-                    axis=1)
-
-
 @dataclasses.dataclass
 class _Batch:
     """Points waiting for a pool: frontier rows of width `w` (node ids, bounds, estimates,
@@ -524,7 +514,7 @@ class _Batch:
     pid: np.ndarray  # (k,) point index
     node: np.ndarray  # (k, w) int32, -1 empty
     bound: np.ndarray  # (k, w) float32
-    est: np.ndarray  # (k, w, 3) float32
+    est: np.ndarray  # (3, k, w) float32: channels first (1-D fancy indexing per channel)
     vis: np.ndarray  # (k, w) bool
     count: np.ndarray  # (k,) int32
     steps: np.ndarray
@@ -538,15 +528,16 @@ class _Batch:
         w = max(p.node.shape[1] for p in parts)
 
         def widen(a, value):
-            if a.shape[1] == w:
+            if a.shape[-1] == w:
                 return a
-            out = np.full((a.shape[0], w) + a.shape[2:], value, a.dtype)
-            out[:, :a.shape[1]] = a
+            out = np.full(a.shape[:-1] + (w,), value, a.dtype)
+            out[..., :a.shape[-1]] = a
             return out
 
-        fields = dict(node=-1, bound=0, est=0, vis=False)
+        fields = dict(node=-1, bound=0, vis=False)
         cat = {f: np.concatenate([widen(getattr(p, f), v) for p in parts]) for f, v in fields.items()}
-        return _Batch(np.concatenate([p.pid for p in parts]), cat["node"], cat["bound"], cat["est"],
+        est = np.concatenate([widen(p.est, 0) for p in parts], axis=1)
+        return _Batch(np.concatenate([p.pid for p in parts]), cat["node"], cat["bound"], est,
                       cat["vis"], *(np.concatenate([getattr(p, f) for p in parts])
                                     for f in ("count", "steps", "rays")))
 
@@ -629,13 +620,13 @@ class _Rows:
         self.pid = np.full(rows, -1, np.int64)
         self.node = np.full((rows, cap), -1, np.int32)
         self.bound = np.zeros((rows, cap), np.float32)
-        self.est = np.zeros((rows, cap, 3), np.float32)
+        self.est = np.zeros((3, rows, cap), np.float32)  # channels first
         self.vis = np.zeros((rows, cap), bool)
         self.node_f = self.node.reshape(-1)
         self.bound_f = self.bound.reshape(-1)
-        self.est_f = self.est.reshape(-1, 3)
+        self.est_f = self.est.reshape(3, -1)
         self.vis_f = self.vis.reshape(-1)
-        self.total = np.zeros((rows, 3), np.float64)
+        self.total = np.zeros((3, rows), np.float64)
         self.count = np.zeros(rows, np.int32)
         self.steps = np.zeros(rows, np.int32)
         self.rays = np.zeros(rows, np.int32)
@@ -649,7 +640,7 @@ class _Rows:
         valid = self._valid(r, w)
         return _Batch(self.pid[r].copy(), np.where(valid, self.node[r, :w], -1),
                       np.where(valid, self.bound[r, :w], 0),
-                      np.where(valid[..., None], self.est[r, :w], 0), self.vis[r, :w] & valid,
+                      np.where(valid[None], self.est[:, r, :w], 0), self.vis[r, :w] & valid,
                       self.count[r].copy(), self.steps[r].copy(), self.rays[r].copy())
 
     def finish(self, s: _Search, r: np.ndarray):
@@ -658,7 +649,7 @@ class _Rows:
         w = int(self.count[r].max())
         valid = self._valid(r, w)
         p = self.pid[r]
-        s.radiance[p] = self.total[r]  # the running float64 sum of the cut's estimates
+        s.radiance[p] = self.total[:, r].T  # the running float64 sum of the cut's estimates
         s.error_bound[p] = np.where(valid, self.bound[r, :w], 0).sum(axis=1, dtype=np.float64)
         s.cut_size[p] = self.count[r]
         s.steps[p] = self.steps[r]
@@ -676,18 +667,18 @@ class _Rows:
 
 
 def _pair_chunks(m: int, big: int = PAIR_CALL):
-    """Split `m` pairs into kernel calls of a few static sizes: `big` pairs at most, a
-    remainder of up to 4 calls of `big / 8`, or one call of `_MIN_PAIRS` (few compiled
-    variants, padding waste below `big / 8` per call group). Yields ``(start, stop, size)``."""
-    mid = big // 8
+    """Split `m` pairs into kernel calls of two static sizes: `big` pairs, and up to 8 calls of
+    ``big / 16`` for the remainder (two compiled variants per kernel, about 1 s of compilation
+    each; at most ``big / 16`` padded pairs per call group, or ``big / 2`` where one big call
+    replaces more than 8 small ones). Yields ``(start, stop, size)``."""
+    small = big // 16
     a = 0
-    while m - a >= big or (m - a > 4 * mid):
+    while m - a > 8 * small:
         yield a, min(m, a + big), big
         a += big
     while a < m:
-        size = _MIN_PAIRS if m - a <= _MIN_PAIRS else mid
-        yield a, min(m, a + size), size
-        a += size
+        yield a, min(m, a + small), small
+        a += small
 
 
 def _level(s: _Search, q: _Batch, cap: int, last: bool) -> _Batch | None:
@@ -711,8 +702,8 @@ def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
     bound = h.bound
     maxb = bound.max(axis=1)
     total = h.total.astype(np.float32)
-    lum = (np.float32(_LUMA[0]) * total[:, 0] + np.float32(_LUMA[1]) * total[:, 1]
-           + np.float32(_LUMA[2]) * total[:, 2])
+    lum = (np.float32(_LUMA[0]) * total[0] + np.float32(_LUMA[1]) * total[1]
+           + np.float32(_LUMA[2]) * total[2])
     threshold = np.float32(error_ratio) * lum
     any_cand = (h.count > 0) & (maxb > threshold)
     # bound > threshold  <=>  bound >= nextafter(threshold, inf)
@@ -735,9 +726,9 @@ def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) ->
     h.node[r] = -1
     h.node[r, :w] = q.node[sl]
     h.bound[r, :w] = q.bound[sl]
-    h.est[r, :w] = q.est[sl]
+    h.est[:, r, :w] = q.est[:, sl]
     h.vis[r, :w] = q.vis[sl]
-    h.total[r] = q.est[sl].astype(np.float64).sum(axis=1)
+    h.total[:, r] = q.est[:, sl].sum(axis=2, dtype=np.float64)
     h.count[r], h.steps[r], h.rays[r] = q.count[sl], q.steps[sl], q.rays[sl]
     h.pid[r] = ids
     oob = s.pool.point.shape[1]
@@ -770,7 +761,7 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
         idx, any_cand = _select_host(h, s.error_ratio, s.max_cut, s.split_fraction)
         clock.t["search"] += time.perf_counter() - t_sel
         if idx is None:  # some row would pass max_cut: the kernel's fraction ladder decides
-            sel, any_cand = clock.jax(_select, h.bound, h.total.astype(np.float32), h.count,
+            sel, any_cand = clock.jax(_select, h.bound, h.total.T.astype(np.float32), h.count,
                                       s.error_ratio, rows=rows, cap=cap,
                                       max_cut=s.max_cut, split_fraction=s.split_fraction)
             idx = np.flatnonzero(np.asarray(sel))
@@ -811,7 +802,7 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
             # afterwards (exactly what the kernel gives for V = 0: its estimate is linear in V)
             children = np.stack([keep, new]).astype(np.int32)  # (2, m)
             vis_keep = h.vis_f[src]
-            est = np.empty((m, 2, 3), np.float32)
+            est = np.empty((2, 3, m), np.float32)  # (child, channel, pair)
             bnd = np.empty((m, 2), np.float32)
             rays = s.tracer is not None
             if rays:  # the kernels build the new representatives' shadow rays
@@ -835,7 +826,7 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                         _pad_rows(children[:, part].T, size).T, s.all_visible(size), s.ray_eps,
                         bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
                     for c in range(3):
-                        est[part, :, c] = np.asarray(ee[c])[:, :k].T
+                        est[:, c, part] = np.asarray(ee[c])[:, :k]
                     bnd[part] = np.asarray(bb)[:, :k].T
                     if rays:
                         r_org[part] = np.asarray(ray[0])[:k]
@@ -849,17 +840,21 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                 vis_new = s.visible(pid, s.rep[new])
             else:
                 vis_new = np.ones(m, bool)
-            est[~vis_keep, 0] = 0.0
-            est[~vis_new, 1] = 0.0
-            e_parent = h.est_f[src].astype(np.float64)
+            est[0][:, ~vis_keep] = 0.0
+            est[1][:, ~vis_new] = 0.0
             h.node_f[src] = keep
             h.node_f[dst] = new
-            h.est_f[src] = est[:, 0]
-            h.est_f[dst] = est[:, 1]
+            for c in range(3):  # one channel at a time: 1-D fancy indexing is the fast path
+                ec = h.est_f[c]
+                delta = est[0, c].astype(np.float64)
+                delta += est[1, c]
+                delta -= ec[src]
+                h.total[c] += np.bincount(pb, delta, minlength=rows)
+                ec[src] = est[0, c]
+                ec[dst] = est[1, c]
             h.bound_f[src] = bnd[:, 0]
             h.bound_f[dst] = bnd[:, 1]
             h.vis_f[dst] = vis_new
-            h.total += _segment_sum(pb, est[:, 0].astype(np.float64) + est[:, 1] - e_parent, rows)
             nrow = nrow.astype(np.int32)
             h.count += nrow
             h.steps += 2 * nrow
@@ -1053,11 +1048,11 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
             s.initial, s.chunk0 = fr, c0
         # only the slots holding a node are evaluated (flat pairs, as in the passes)
         b0 = np.zeros((nc, kpad), np.float32)
-        e0 = np.zeros((nc, kpad, 3), np.float32)
+        e0 = np.zeros((3, nc, kpad), np.float32)
         flat = pi * kpad + pj
         node0 = fr.reshape(-1)[flat]
         vis0 = v0.reshape(-1)[flat]
-        b0f, e0f = b0.reshape(-1), e0.reshape(-1, 3)
+        b0f, e0f = b0.reshape(-1), e0.reshape(3, -1)
         for a, e, size in _pair_chunks(len(pi), 2 * PAIR_CALL):
             sl = pid[pi[a:e]]
             bb, ee = clock.jax(_evaluate_pairs, tarr, _pad_rows(node0[a:e], size, -1),
@@ -1065,7 +1060,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                                _pad_rows(vis0[a:e], size, True), bound_fn=bound_fn,
                                glossy=s.glossy, oriented=s.oriented)
             b0f[flat[a:e]] = np.asarray(bb)[:e - a]
-            e0f[flat[a:e]] = np.asarray(ee)[:e - a]
+            e0f[:, flat[a:e]] = np.asarray(ee)[:e - a].T
         q = _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
         # ---- the capacity levels ---------------------------------------------------------
         for li, cap in enumerate(caps):
