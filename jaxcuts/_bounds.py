@@ -84,6 +84,18 @@ class NodeData(NamedTuple):
     intensity: jnp.ndarray  # (..., 3) summed RGB
 
 
+# Minimum and maximum as selects: XLA:CPU lowers jnp.minimum / jnp.maximum to NaN-propagating
+# operations (several instructions each on x86), and these bounds never see a NaN. As selects
+# the whole bound runs about 8 % faster (temple render, same image).
+
+def _fmin(a, b):
+    return jnp.where(a < b, a, b)
+
+
+def _fmax(a, b):
+    return jnp.where(a > b, a, b)
+
+
 # Vectors are handled as tuples of their three components: every operation is then elementwise and
 # XLA fuses a whole bound into one loop (a reduction over a size-3 axis would split it into dozens).
 
@@ -116,7 +128,7 @@ def _where(c, a, b):
 
 
 def _sqrt0(v):
-    return jnp.sqrt(jnp.maximum(v, 0.0))
+    return jnp.sqrt(_fmax(v, 0.0))
 
 
 def _frame(z):
@@ -158,10 +170,10 @@ def _box_cone(lo, hi):
         d = _dot(corner, c)
         l2 = _dot(corner, corner)
         pos = l2 > 0
-        t = jnp.minimum(t, jnp.where(pos, d * jnp.abs(d) / jnp.where(pos, l2, 1.0), c2))
+        t = _fmin(t, jnp.where(pos, d * jnp.abs(d) / jnp.where(pos, l2, 1.0), c2))
     c2safe = jnp.where(ok, c2, 1.0)
     axis = _scale(c, jax.lax.rsqrt(c2safe))
-    cos_half = jnp.minimum(jnp.sqrt(jnp.maximum(t, 0.0) / c2safe), 1.0)
+    cos_half = _fmin(jnp.sqrt(_fmax(t, 0.0) / c2safe), 1.0)
     valid = ok & (t > 0)
     return axis, jnp.where(valid, cos_half, -1.0)
 
@@ -186,15 +198,15 @@ def _max_cos_box(z, lo, hi, cone=None):
     ct, et = _dot(t, c), _dot(_vabs(t), e)
     cb, eb = _dot(b, c), _dot(_vabs(b), e)
     zmax = cz + ez
-    rt = jnp.maximum(jnp.abs(ct) - et, 0.0)
-    rb = jnp.maximum(jnp.abs(cb) - eb, 0.0)
+    rt = _fmax(jnp.abs(ct) - et, 0.0)
+    rb = _fmax(jnp.abs(cb) - eb, 0.0)
     r2 = rt * rt + rb * rb
     above = zmax > 0
     zsafe = jnp.where(above, zmax, 1.0)
     cos_box = jnp.where(above, zsafe / jnp.sqrt(r2 + zsafe * zsafe), 0.0)
     axis, cos_half = _box_cone(lo, hi) if cone is None else cone
-    cos_cone = jnp.maximum(_cos_minus(_dot(z, axis), cos_half), 0.0)
-    return jnp.minimum(cos_box, cos_cone)
+    cos_cone = _fmax(_cos_minus(_dot(z, axis), cos_half), 0.0)
+    return _fmin(cos_box, cos_cone)
 
 
 def max_cos_box(z, lo, hi):
@@ -216,7 +228,7 @@ def _direction_box(x, kind, bbox_min, bbox_max):
 
 
 def _distance2_to_box(x, lo, hi):
-    d = tuple(jnp.maximum(jnp.maximum(lo[k] - x[k], x[k] - hi[k]), 0.0) for k in range(3))
+    d = tuple(_fmax(_fmax(lo[k] - x[k], x[k] - hi[k]), 0.0) for k in range(3))
     return _dot(d, d)
 
 
@@ -230,7 +242,7 @@ def _G_upper(x, kind, lo, hi, cone_axis, cone_cos):
     # Directions from the lights to x: the box x - B; the emission cosine is m . (x - p) / |x - p|
     # with m within the cone's half-angle of its axis.
     cos_gamma = _max_cos_box(cone_axis, _sub(x, hi), _sub(x, lo))
-    emission = jnp.where(kind == ORIENTED, jnp.maximum(_cos_minus(cos_gamma, cone_cos), 0.0), 1.0)
+    emission = jnp.where(kind == ORIENTED, _fmax(_cos_minus(cos_gamma, cone_cos), 0.0), 1.0)
     inside = d2 <= 0
     g = jnp.where(inside, jnp.inf, emission / jnp.where(inside, 1.0, d2))
     return jnp.where(kind == DIRECTIONAL, 1.0, g)
@@ -269,7 +281,7 @@ def _cosines(x, n, wo, kind, bbox_min, bbox_max, glossy=True):
     h_axis = _scale(centre, 1.0 / csafe)
     ratio = radius / csafe
     h_cos_half = _sqrt0(1.0 - ratio * ratio)
-    cos_h = jnp.maximum(_cos_minus(_dot(n, h_axis), h_cos_half), 0.0)
+    cos_h = _fmax(_cos_minus(_dot(n, h_axis), h_cos_half), 0.0)
     return cos, jnp.where(cone_ok, cos_h, 1.0)
 
 
@@ -288,7 +300,7 @@ def _M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max, glo
     cos, cos_h = _cosines(x, n, wo, kind, bbox_min, bbox_max, glossy)
     if not glossy:  # every material diffuse (zero specular): the lobe term vanishes
         return tuple(albedo[k] / jnp.pi * cos for k in range(3))
-    lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(jnp.maximum(cos_h, 1e-30))),
+    lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(_fmax(cos_h, 1e-30))),
                      jnp.where(exponent == 0, 1.0, 0.0))
     has_lobe = (specular[0] > 0) | (specular[1] > 0) | (specular[2] > 0)
     lobe = jnp.where(has_lobe, lobe, 0.0) * ((exponent + 8.0) / (8.0 * jnp.pi))

@@ -70,7 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._bounds import NodeData, PointData, error_bound_components, node_error_bound
+from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
 from ._lights import DIRECTIONAL, ORIENTED
 from ._radiometry import contribution, luminance
 
@@ -220,20 +220,20 @@ def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnorm
 
     to = tuple(lpos[k] - x[k] for k in range(3))
     d2 = dot(to, to)
-    inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(jnp.maximum(d2, 1e-30)), 0.0)
+    inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(_fmax(d2, 1e-30)), 0.0)
     directional = kind == DIRECTIONAL
     wi = tuple(jnp.where(directional, lnormal[k], to[k] * inv_d) for k in range(3))
-    inv_d2 = jnp.where(d2 > 0, 1.0 / jnp.maximum(d2, 1e-30), 0.0)
-    emit = jnp.where(kind == ORIENTED, jnp.maximum(-dot(lnormal, wi), 0.0), 1.0)
+    inv_d2 = jnp.where(d2 > 0, 1.0 / _fmax(d2, 1e-30), 0.0)
+    emit = jnp.where(kind == ORIENTED, _fmax(-dot(lnormal, wi), 0.0), 1.0)
     g = jnp.where(directional, 1.0, emit * inv_d2)
-    cos = jnp.maximum(dot(n, wi), 0.0)
+    cos = _fmax(dot(n, wi), 0.0)
     factor = cos * g * visible
     if glossy:
         h = tuple(wi[k] + wo[k] for k in range(3))
-        hn = jnp.maximum(jnp.sqrt(dot(h, h)), 1e-20)
+        hn = _fmax(jnp.sqrt(dot(h, h)), 1e-20)
         h = tuple(h[k] / hn for k in range(3))
-        cos_h = jnp.maximum(dot(n, h), 0.0)
-        lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(jnp.maximum(cos_h, 1e-30))),
+        cos_h = _fmax(dot(n, h), 0.0)
+        lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(_fmax(cos_h, 1e-30))),
                          jnp.where(exponent == 0, 1.0, 0.0))
         lobe = (exponent + 8.0) / (8.0 * jnp.pi) * lobe
         # materialise the shared terms once: the three channels would each recompute them
