@@ -12,19 +12,24 @@ most ``threshold = error_ratio * Y(estimate)`` or the cut holds `max_cut` nodes 
 visibility of its representative. Slots ``0..count-1`` are filled; a split writes one child in the
 parent's slot and the other at ``count``, so the frontier never has holes. One *pass*:
 
-1. `_select` (jit, ``(B, C)``): each point's threshold ``error_ratio * Y(running total)``; the
-   slots to split are those whose bound exceeds ``max(threshold, split_fraction * largest bound)``
-   -- the nodes the heap would split next, in its order, unless its threshold rose above them
-   first; with the default fraction 0.5 the cuts stay within 1 % of the heap's (tests: 3 %). If
-   they would take the cut past `max_cut`, the fraction is raised towards 1 (the largest first) and
-   the excess trimmed, so `max_cut` is exact.
+1. Selection (`_select_host`, numpy, on the ``(B, C)`` bounds): each point's threshold
+   ``error_ratio * Y(running total)``; the slots to split are those whose bound exceeds
+   ``max(threshold, split_fraction * largest bound)`` -- the nodes the heap would split next, in
+   its order, unless its threshold rose above them first; with the default fraction 0.5 the cuts
+   stay within 1 % of the heap's (tests: 3 %). In a pass where that would take a cut past
+   `max_cut`, the kernel `_select` decides instead: it raises the fraction towards 1 (the largest
+   first) and the host trims the excess, so `max_cut` is exact.
 2. The host compacts the mask (``np.flatnonzero``: an order of magnitude cheaper than
-   ``jnp.nonzero`` on XLA:CPU), finds the children; the child holding the parent's representative
-   keeps its cached visibility, and the other children's shadow rays go to Embree as **one numpy
-   batch** per pass (`visibility_fn`).
-3. `_apply` (jit, a few static sizes): evaluates only the ``2 S`` children (bound and estimate, on
-   flat 1-D components so XLA fuses them; diffuse points take a kernel without the glossy lobe) and
-   the host scatters them into its frontier arrays.
+   ``jnp.nonzero`` on XLA:CPU) and finds the children; the child holding the parent's
+   representative keeps its cached visibility.
+3. `_apply` (jit, two static sizes) evaluates only the ``2 S`` children: bound and estimate on
+   1-D component arrays, with the tree's and the points' attributes gathered column by column
+   (`TreeArrays.cols`, `Pool.point`) so that XLA:CPU vectorizes the fused arithmetic (diffuse
+   points take a kernel without the glossy lobe). The same kernel builds the shadow rays of the
+   new representatives (`_shadow_rays`), which go to Embree as **one batch** per pass
+   (`jaxcuts._embree.Tracer.unoccluded`; a plain `visibility_fn` gets points and light indices
+   instead). The host zeroes the estimates of the invisible children and scatters the children
+   into its frontier arrays (estimates channel by channel).
 
 Points whose frontier has converged (or reached `max_cut`) leave the pool and queued points take
 their rows; points that would overflow the capacity move, with their frontier, to the pool of the
@@ -35,7 +40,7 @@ evaluated plus an ``O(B C)`` selection per pass (a few operations per slot).
 
 *Where the state lives*: the frontiers are numpy arrays on the host (the JAX device here is the
 same CPU); the device holds the tree (`TreeArrays`) and the pool's point attributes (`Pool`), the
-kernels take the bounds and return the children's values. (A frontier held in donated device
+kernels return the children's values and rays. (A frontier held in donated device
 buffers was slower: XLA:CPU copies a buffer that is both gathered from and scattered into, and its
 scatters into large buffers are slow.)
 
@@ -964,7 +969,8 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     - `points`: shading points with `position`, `normal` (facing the camera), `wo`, `material`
       (e.g. `jaxcuts.ShadingPoints`); `materials`: the scene's `MaterialTable`.
     - `visibility_fn(x, n, light_index) -> bool (k,)`: one batch of shadow rays (numpy), e.g.
-      ``lambda x, n, li: tracer.visible(x, n, lights, li)``.
+      ``lambda x, n, li: tracer.visible(x, n, lights, li)``; a `jaxcuts._embree.LightVisibility`
+      (what the render methods pass) also lets the pass kernels build the rays themselves.
     - `error_ratio`, `max_cut`: the criterion ``E_C <= error_ratio * Y(estimate)`` for every cut node,
       or ``max_cut`` nodes.
     - `initial_frontier`: int array ``(n, k)`` of node ids, padded with -1, forming a valid cut per

@@ -292,3 +292,25 @@ def test_bench_bound_check():
     approx = exact * np.array([1.0, 1.1, 0.9, 1.3])[:, None]  # luminance errors 0, .1, .1, .3
     assert bound_check(approx, exact, [0.0, 0.1, 0.2, 0.2]) == 0.75
     assert bound_check(approx, exact, [0.0, 0.0, 0.0, 0.0]) == 0.25
+
+
+def test_kernel_built_rays_match_the_tracer(scene):
+    """With a `LightVisibility` the pass kernels build the shadow rays (`_shadow_rays`); with a plain
+    function the tracer builds them from points and light indices. Same rays up to float32
+    rounding: the same visibilities, cuts and images."""
+    from jaxcuts._embree import LightVisibility
+
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 300, seed=3)
+    plain = search(tree, scene.lights, pts, scene.material_table,
+                   lambda x, n, li: tracer.visible(x, n, scene.lights, li), return_cut=True)
+    fast = search(tree, scene.lights, pts, scene.material_table, LightVisibility(tracer, scene.lights),
+                  return_cut=True)
+    assert np.mean(plain.cut_size == fast.cut_size) >= 0.99
+    np.testing.assert_array_equal(plain.shadow_rays.sum(), fast.shadow_rays.sum())
+    rel = np.abs(jc.luminance(plain.radiance) - jc.luminance(fast.radiance)) / np.maximum(
+        jc.luminance(plain.radiance), 1e-12)
+    assert np.median(rel) <= 1e-5 and np.mean(rel) <= 1e-3
+    same = plain.cut_size == fast.cut_size
+    np.testing.assert_array_equal(plain.cut_visible[same], fast.cut_visible[same])
