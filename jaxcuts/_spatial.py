@@ -24,11 +24,13 @@ SIGGRAPH 2005). It therefore
    met the point's criterion (counted, never merged: an over-split node only makes the estimate
    more accurate),
 5. updates the cluster's cut as its points are processed (the paper's progressive update,
-   vectorized in *waves*): by default (``coarsen="refine"``) 16 points spread over the cluster are
-   searched first, and the rest start from the *meet* of their final cuts (`meet_of_cuts`: the
-   nodes that all of them split are split in advance), which saves a later point the parent's
-   evaluation of every split it would make below the representative's cut. See `spatial_search`
-   for the measurements behind the defaults.
+   vectorized in *waves*): by default (``coarsen="refine"``) 16 *samples* spread over the cluster
+   are searched first, from the representative's cut made coarser still (threshold times
+   ``threshold_scale`` 1.5: points brighter than the representative would otherwise inherit
+   over-split nodes); every other point starts from the *meet* of the final cuts of its 8 nearest
+   samples (`meet_of_cuts`, `_local_meets`: the nodes that all of them split are split in
+   advance), which saves it the parent's evaluation of every split it would make below the
+   representative's cut. See `spatial_search` for the measurements behind the defaults.
 
 The cut search itself is the shared vectorized one of `jaxcuts._cuts` (never a fork): the initial
 cuts use its `bound_fn` / `use_visibility` options, the points its `initial_frontier`.
@@ -403,7 +405,7 @@ def _pack_rows(nodes: np.ndarray, keep: np.ndarray) -> np.ndarray:
 
 def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
                  error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
-                 progress: bool = False):
+                 threshold_scale: float = 1.0, progress: bool = False):
     """The initial cut of every cluster, searched at its representative (DESIGN.md §4.3).
 
     The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
@@ -413,10 +415,14 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
       threshold whenever a later point sees a node the representative does not; we count every node
       as visible from the start): ``use_visibility=False``, so the estimate -- and the threshold
       ``error_ratio * Y(estimate)`` -- is unshadowed, and no shadow ray is traced;
-    - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners.
+    - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners;
+    - (ours) the threshold multiplied by `threshold_scale` (``error_ratio * threshold_scale``): the
+      two measures above do not cover points of the cluster *brighter* than the representative,
+      whose own threshold is higher (see `spatial_search` for the measurements).
 
     **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
-    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion.
+    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion;
+    `threshold_scale` (>= 1 makes the cut coarser).
 
     **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
     """
@@ -424,7 +430,8 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
 
     reps = points.subset(clustering.representative)
     corners = grid.corners(clustering.cell).astype(np.float32)
-    res = search(tree, lights, reps, materials, _no_visibility, error_ratio=error_ratio,
+    res = search(tree, lights, reps, materials, _no_visibility,
+                 error_ratio=error_ratio * float(threshold_scale),
                  max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
                  point_extra=corners, return_cut=True,
                  split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
@@ -599,6 +606,8 @@ class SpatialResult:
     - `grid`, `clustering`, `initial` (the representatives' cuts, before progressive coarsening),
       `cuts_used` (list, one `InitialCuts` per wave: the cuts the wave started from);
     - `cut` (n, w): the final cuts, padded with -1 (``return_cut=True``), else None;
+    - `start_size` (n,): the size of the cut each point started from (its cluster's cut of its
+      wave, or with ``local`` its own local meet);
     - `stats`: scalars (see `spatial_search`).
     """
 
@@ -617,6 +626,7 @@ class SpatialResult:
     stats: dict
     cut: np.ndarray | None = None
     over_split_all: np.ndarray | None = None
+    start_size: np.ndarray | None = None
 
 
 _TIME_KEYS = ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")
@@ -711,8 +721,10 @@ def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, clus
     return InitialCuts(_pack_rows(cut, cut >= 0), size, steps), int((merge >= 0).sum())
 
 
-def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
-    """The finest cut coarser than (or equal to) every cut of a group: their *meet*.
+def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
+                 quorum: float = 1.0) -> np.ndarray:
+    """The finest cut coarser than (or equal to) every cut of a group: their *meet* (or, with
+    ``quorum < 1``, the cut that splits every node split by at least that share of the group).
 
     A node is *split* by a point when it is a strict ancestor of a node of the point's cut; it is
     split by the group when every point of the group splits it. That set is closed under
@@ -722,15 +734,27 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.n
     holds, and each of them refines it exactly where it did refine (DESIGN.md §4.5, the
     progressive update of the initial cut: ``coarsen="refine"``).
 
-    *Algorithm* (top-down, vectorized over groups): start from the roots; a frontier node that
-    lies in the cut of at least one point of its group is in the meet (its parent was split by
-    all, so it is not); any other node was split by every point and is replaced by its children.
-    Membership is a `searchsorted` in the sorted ``(group, node)`` keys of all the cuts.
+    With a `quorum` ``q`` in ``(0, 1]`` a node is split when at least ``ceil(q * m)`` of the
+    group's `m` points split it (``q = 1``: all of them, the meet). The share of points splitting a
+    node only falls down the tree, so the set is again closed under ancestors and its boundary a
+    valid cut. For a later point a node split in advance costs its two children (2 evaluations)
+    where splitting it itself costs 3 (the node, then its children), and a node split in advance
+    that the point did not need costs 2 where 1 would have done, and leaves two over-split nodes;
+    so ``q = 1/2`` minimises the steps and ``q -> 1`` the over-split.
 
-    **Arguments:** `cuts` `(m, w)` node ids padded with -1 (valid cuts); `group` `(m,)` int in
-    ``[0, groups)``. **Returns:** `(groups, w')` int32 rows packed to the left (-1 padded); a
-    group without points gets the roots.
+    *Algorithm* (top-down, vectorized over groups): start from the roots, where every point of
+    the group splits unless the root is in its cut. The points that split a node's parent either
+    hold the node in their cut or split it too (their cut covers the parent's lights below it),
+    so ``split(node) = split(parent) - in(node)``, ``in``: the points whose cut holds the node
+    (a `searchsorted` in the sorted, counted ``(group, node)`` keys of all the cuts). A node with
+    ``split >= ceil(q m)`` is replaced by its children; the others are the result.
+
+    **Arguments:** `cuts` `(m, w)` node ids padded with -1 (valid cuts, one per point, no node twice
+    in a row); `group` `(m,)` int in ``[0, groups)``; `quorum`. **Returns:** `(groups, w')` int32
+    rows packed to the left (-1 padded); a group without points gets the roots.
     """
+    if not 0.0 < float(quorum) <= 1.0:
+        raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
     left = np.asarray(tree.left, np.int64)
     right = np.asarray(tree.right, np.int64)
     roots = np.asarray(tree.roots, np.int64)
@@ -738,23 +762,30 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.n
     cuts = np.asarray(cuts)
     group = np.asarray(group, np.int64)
     r, c = np.nonzero(cuts >= 0)
-    keys = np.sort(group[r] * mm + cuts[r, c].astype(np.int64))  # duplicates do no harm
-    has = np.bincount(group, minlength=groups) > 0
+    keys, kcount = np.unique(group[r] * mm + cuts[r, c].astype(np.int64), return_counts=True)
+    members = np.bincount(group, minlength=groups)
+    has = members > 0
+    # the smallest number of splitting points that makes the group split a node (>= 1)
+    need = np.maximum(1, np.ceil(float(quorum) * members - 1e-9)).astype(np.int64)
     fg = np.repeat(np.arange(groups, dtype=np.int64), len(roots))
     fn = np.tile(roots, groups)
     found = [fg[~has[fg]] * mm + fn[~has[fg]]]
     keep = has[fg]
     fg, fn = fg[keep], fn[keep]
+    fs = members[fg]  # points of the group splitting the frontier node's parent (all, at the roots)
     while len(fg):
         key = fg * mm + fn
         pos = np.minimum(np.searchsorted(keys, key), max(len(keys) - 1, 0))
         inside = keys[pos] == key if len(keys) else np.zeros(len(key), bool)
-        found.append(key[inside])
-        g, nd = fg[~inside], fn[~inside]
+        split = fs - np.where(inside, kcount[pos] if len(keys) else 0, 0)
+        go = split >= need[fg]
+        found.append(key[~go])
+        g, nd, sp = fg[go], fn[go], split[go]
         if np.any(left[nd] < 0):
             raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
         fg = np.concatenate([g, g])
         fn = np.concatenate([left[nd], right[nd]])
+        fs = np.concatenate([sp, sp])
     ckey = np.sort(np.concatenate(found))
     kg = ckey // mm
     counts = np.bincount(kg, minlength=groups)
@@ -764,7 +795,7 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.n
     return out
 
 
-def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut):
+def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
     """`coarsen="refine"`: the cut of every cluster with points in the wave (points `idx`, final
     cuts `final_cut`) becomes the meet of those points' final cuts (`meet_of_cuts`); no node is
     evaluated for it. Returns the new `InitialCuts` and the number of clusters changed."""
@@ -772,13 +803,60 @@ def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut):
     uc, grp = np.unique(cid, return_inverse=True)
     if len(uc) == 0:
         return cuts, 0
-    rows = meet_of_cuts(tree, final_cut, grp, len(uc))
+    rows = meet_of_cuts(tree, final_cut, grp, len(uc), quorum=quorum)
     cut = _replace_rows(cuts.cut, uc, rows)
     size = cuts.size.copy()
     new_size = (rows >= 0).sum(1).astype(np.int32)
     changed = int(np.sum(new_size != size[uc]))
     size[uc] = new_size
     return InitialCuts(_pack_rows(cut, cut >= 0), size, cuts.steps.copy()), changed
+
+
+def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, quorum: float = 1.0):
+    """Per later point, the meet of the final cuts of the `k` samples of its cluster nearest to it
+    in space (``coarsen="refine"`` with ``local=k``).
+
+    **Arguments:** `position` (n, 3) of all points; `cluster` (n,) their clusters; `later` (m,)
+    the points to start; `samples` (s,) the points already searched, `sample_cut` (s, w) their
+    final cuts. **Returns:** ``(rows, group)``: the distinct meets `(g, w')` (packed, -1 padded) and
+    the row of each later point `(m,)`. Points with the same `k` nearest samples share a row; a
+    cluster with fewer than `k` samples uses all of them. No node is evaluated.
+    """
+    pos = np.asarray(position, np.float64)
+    scl = np.asarray(cluster, np.int64)[samples]
+    order = np.argsort(scl, kind="stable")
+    samples, scl, sample_cut = samples[order], scl[order], sample_cut[order]
+    uc, start, cnt = np.unique(scl, return_index=True, return_counts=True)
+    width = int(cnt.max())
+    table = np.full((len(uc), width), -1, np.int64)  # sample slots per cluster
+    table[np.repeat(np.arange(len(uc)), cnt), np.arange(len(scl)) - np.repeat(start, cnt)] = \
+        np.arange(len(scl))
+    lc = np.asarray(cluster, np.int64)[later]
+    row = np.searchsorted(uc, lc)
+    if np.any(uc[np.minimum(row, len(uc) - 1)] != lc):
+        raise ValueError("_local_meets: a later point's cluster has no sample")
+    cand = table[row]  # (m, width) sample slots
+    d2 = ((pos[later][:, None, :] - pos[samples[np.maximum(cand, 0)]]) ** 2).sum(-1)
+    d2 = np.where(cand >= 0, d2, np.inf)
+    kk = min(int(k), width)
+    near = np.take_along_axis(cand, np.argsort(d2, axis=1, kind="stable")[:, :kk], axis=1)
+    near = np.where(np.take_along_axis(d2, np.argsort(d2, axis=1, kind="stable")[:, :kk], axis=1)
+                    < np.inf, near, -1)
+    near = np.sort(near, axis=1)
+    uniq, group = np.unique(near, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    g = len(uniq)
+    w = sample_cut.shape[1]
+    chunk = max(1, (1 << 24) // max(kk * w, 1))
+    parts = []
+    for a in range(0, g, chunk):
+        mem = uniq[a:a + chunk]  # (c, kk) sample slots, -1: none
+        gi, j = np.nonzero(mem >= 0)
+        parts.append(meet_of_cuts(tree, sample_cut[mem[gi, j]], gi, len(mem), quorum=quorum))
+    wide = max(p.shape[1] for p in parts)
+    rows = np.concatenate([np.pad(p, ((0, 0), (0, wide - p.shape[1])), constant_values=-1)
+                           for p in parts])
+    return rows, group
 
 
 def _spread_rank(rank, size, cluster, k: int) -> np.ndarray:
@@ -817,7 +895,8 @@ COARSEN_MODES = ("none", "waves", "refine")
 def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, error_ratio: float = 0.02,
                    max_cut: int = 1000, grid_res: int = 40, angle_deg: float = 10.0,
                    coarsen: str | None = None, waves=None, spread: bool | None = None,
-                   split_fraction: float | None = None,
+                   split_fraction: float | None = None, quorum: float | None = None,
+                   local: int | None = None, threshold_scale: float | None = None,
                    over_split: bool = True, return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
@@ -836,6 +915,13 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `spread`: the first wave takes points spread evenly over the cluster's scan order (ranks
       ``floor(j * size / k)``, ``j < k``, the representative first) instead of the first `k`.
     - `split_fraction`: passed to the search (default: the search's).
+    - `quorum` (``coarsen="refine"``): a node is split in advance when at least this share of the
+      samples split it (`meet_of_cuts`; 1, the default: all of them, the meet).
+    - `local` (``coarsen="refine"``): ``k > 0`` (default 8, `DEFAULT_LOCAL`): every later point
+      starts from the meet of the `k` samples of its cluster nearest to it in space
+      (`_local_meets`; all earlier waves are samples); 0: from the meet of all of them.
+    - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
+      ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
@@ -855,7 +941,32 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     61 % (temple 320x240; the faithful count of over-split nodes, see `count_over_split`). The
     first wave pays a full search from the representative's cut (about 685 steps per point),
     so the savings grow with the points per cluster (resolution). The meet costs no node
-    evaluation; its time is ``time_coarsen_s``.
+    evaluation; its time is ``time_coarsen_s``. With ``local=k`` (the default, 8) each later point
+    starts instead from the meet of the `k` samples nearest to it (`_local_meets`, a finer cut
+    where the cluster varies: fewer splits; `cuts_used` still records the meets of whole clusters,
+    `SpatialResult.start_size` the size of each point's own start).
+
+    **Where the over-split comes from, and the options measured against it** (conference,
+    320x240, Lightcuts 537.8 steps; steps include the representatives' searches; over-split per
+    point). The default gives 343.5 steps (56.6 % saved) and 4.1 over-split nodes, 4.6 of them
+    already in the first wave, i.e. in the representative's coarsened cut, which the meet keeps
+    (every sample's cut refines it). They come from points *brighter* than the representative
+    (a higher threshold): ``threshold_scale=2`` drops the over-split to 0.79 (4: 0.65), but the
+    first wave then pays 414 steps a point instead of 360 (357.5 steps in all). Spending that
+    margin: ``quorum`` 0.9 / 0.75 / 0.5 gives 354.2 / 1.39 (scale 2) and 335.0 / 7.8, 333.0 /
+    18.2 (scale 1); ``local`` 8 gives 349.6 / 0.93 (scale 2), ``local`` 5 / 3 / 2 give 331.5 /
+    4.5, 327.5 / 5.1, 325.4 / 6.2 (scale 1). Local meets trade better than a quorum, but samples
+    must start from the coarse cut: waves ``(4, 12)`` (the second wave from the meet of the first)
+    leave 4.0-5.3 over-split nodes, because over-split nodes of a sample's cut pass into every
+    meet made from it; waves ``(1, 1, 2, 4, 8)`` leave 49. Merging sibling pairs of the meet whose
+    parent met the criterion at 4 or 16 samples (the ``"waves"`` rule after the meet) removed
+    almost nothing (4.05 / 4.12) for 4 / 16 more steps a point: the over-split nodes are
+    particular to the later points. At 640x480 (conference, Lightcuts 537.65 steps): the meet of
+    all 16 samples (before) 324.1 steps (65.9 % saved), 4.58 over-split; ``threshold_scale=2,
+    local=8`` 319.3 (68.4 %), 1.41; ``threshold_scale=1.5, local=5`` 311.2 (72.8 %), 2.49, with
+    the error of Lightcuts (mean 1.56 %, p95 4.14 % against 1.57 %, 4.13 %). The temple (640x480,
+    Lightcuts 795.4 steps) is more sensitive to fine meets: ``1.5, 5`` 471.1 (68.9 %) but 3.28
+    over-split; ``2, 8`` 482.6 (64.8 %), 2.13; ``1.5, 8`` (the defaults) 479.2 (66.0 %), 2.36.
 
     **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
     point, which is sequential). The points of every cluster are searched in waves, by their rank
@@ -887,6 +998,15 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     if coarsen not in COARSEN_MODES:
         raise ValueError(f"coarsen: expected one of {COARSEN_MODES}, got {coarsen!r}")
     sf = SPLIT_FRACTION if split_fraction is None else float(split_fraction)
+    q = DEFAULT_QUORUM if quorum is None else float(quorum)
+    ts = DEFAULT_THRESHOLD_SCALE if threshold_scale is None else float(threshold_scale)
+    if not ts >= 1.0:
+        raise ValueError(f"threshold_scale: must be at least 1, got {threshold_scale!r}")
+    nloc = DEFAULT_LOCAL if local is None else int(local)
+    if nloc < 0:
+        raise ValueError(f"local: must be a non-negative integer, got {local!r}")
+    if not 0.0 < q <= 1.0:
+        raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
     n = len(points)
     stats: dict = {}
     t0 = time.perf_counter()
@@ -915,7 +1035,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     if clustering.num_clusters:
         initial, st = initial_cuts(tree, lights, points, materials, grid, clustering,
                                    error_ratio=error_ratio, max_cut=max_cut, split_fraction=sf,
-                                   progress=progress)
+                                   threshold_scale=ts, progress=progress)
     else:
         initial = InitialCuts(np.full((0, 1), -1, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32))
         st = {}
@@ -931,17 +1051,31 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     cut_parts: list = []
     merges = 0
     t_coarsen = 0.0
+    samples = np.zeros(0, np.int64)
+    sample_cut = np.full((0, 1), -1, np.int32)
+    start_size = np.zeros(n, np.int32)
     for w in range(int(wave.max()) + 1 if n else 0):
         idx = np.nonzero(wave == w)[0]
         used.append(cuts)
         last_wave = w == int(wave.max())
         need_cut = return_cut or (coarsen == "refine" and not last_wave)
-        res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts,
-                                       clustering.cluster, error_ratio=error_ratio, max_cut=max_cut,
+        start_cuts, start_of = cuts, clustering.cluster
+        if nloc and coarsen == "refine" and w > 0 and len(idx):
+            tc = time.perf_counter()
+            rows, grp = _local_meets(tree, points.position, clustering.cluster, idx, samples,
+                                     sample_cut, nloc, q)
+            start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
+                                     np.zeros(len(rows), np.int32))
+            start_of = np.zeros(n, np.int64)
+            start_of[idx] = grp
+            t_coarsen += time.perf_counter() - tc
+        res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx,
+                                       start_cuts, start_of, error_ratio=error_ratio, max_cut=max_cut,
                                        split_fraction=sf, over_split=over_split,
                                        return_cut=need_cut, progress=progress, acc=acc)
         if return_cut:
             cut_parts += parts
+        start_size[idx] = start_cuts.size[start_of[idx]]
         for k, v in res.items():
             out[k][idx] = v
         if not last_wave:
@@ -953,7 +1087,13 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                 where[idx] = np.arange(len(idx))
                 for ids, c in parts:
                     wave_cut[where[ids], :c.shape[1]] = c
-                cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut)
+                if nloc:
+                    wd = max(sample_cut.shape[1], wave_cut.shape[1])
+                    sample_cut = np.concatenate([
+                        np.pad(sample_cut, ((0, 0), (0, wd - sample_cut.shape[1])), constant_values=-1),
+                        np.pad(wave_cut, ((0, 0), (0, wd - wave_cut.shape[1])), constant_values=-1)])
+                    samples = np.concatenate([samples, idx])
+                cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut, q)
             else:
                 cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts,
                                               clustering.cluster, idx, res["radiance"], error_ratio)
@@ -989,7 +1129,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                          over_split=out["over_split"] if over_split else None,
                          over_split_all=out["over_split_all"] if over_split else None,
                          cluster=clustering.cluster, wave=wave, grid=grid, clustering=clustering,
-                         initial=initial, cuts_used=used, stats=stats, cut=final_cut)
+                         initial=initial, cuts_used=used, stats=stats, cut=final_cut,
+                         start_size=start_size)
 
 
 def render_spatial(ctx):
@@ -998,8 +1139,9 @@ def render_spatial(ctx):
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
-    `split_fraction`, `count_over_split` (default True: `over_split`, the paper's count of
-    initial-cut nodes, and `over_split_all`, every cut node whose parent met the criterion).
+    `quorum`, `local`, `threshold_scale` (see `spatial_search`), `split_fraction`,
+    `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
+    `over_split_all`, every cut node whose parent met the criterion).
 
     Per-point maps: `cut_size`, `search_steps` (the point's own steps **plus** its share of its
     cluster's initial-cut steps, ``steps(cluster) / size(cluster)``: so ``search_steps_mean`` is
@@ -1023,6 +1165,8 @@ def render_spatial(ctx):
                          coarsen=opts.get("coarsen"), spread=opts.get("spread"),
                          waves=opts.get("waves"),
                          split_fraction=opts.get("split_fraction"),
+                         quorum=opts.get("quorum"), local=opts.get("local"),
+                         threshold_scale=opts.get("threshold_scale"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
     cl = res.clustering
@@ -1040,7 +1184,12 @@ def render_spatial(ctx):
     return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, labels=("cluster",))
 
 
-# Defaults chosen by measurement (temple 320x240, see `spatial_search`): the meet of 16 points
-# spread over each cluster meets the paper's savings with about 2 over-split nodes per pixel.
+# Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
+# searched from the representative's cut at 1.5 times the threshold; every later point starts
+# from the meet of its 8 nearest samples (the finest local meet that keeps both the temple and
+# the conference under 2.5 over-split nodes a pixel at 640x480).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
+DEFAULT_QUORUM = 1.0
+DEFAULT_THRESHOLD_SCALE = 1.5
+DEFAULT_LOCAL = 8

@@ -185,7 +185,7 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     np.testing.assert_array_equal((init.cut >= 0).sum(1), init.size)
     for k in range(cl.num_clusters):
         assert _covers_each_light_once(tree, init.cut[k]), k
-    # formula (4) at the representative, threshold of the unshadowed estimate
+    # formula (4) at the representative, threshold of the unshadowed estimate (times the scale)
     tarr = tree_arrays(tree, scene.lights)
     reps = pts.subset(cl.representative)
     mt = scene.material_table
@@ -197,7 +197,9 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     node = jnp.asarray(init.cut)
     bound, est = evaluate_nodes(tarr, node, pt, jnp.ones(init.cut.shape, bool), cell_corner_bound)
     bound = np.asarray(bound)
-    thr = 0.02 * np.asarray(jc.luminance(np.asarray(est, np.float64).sum(1)))
+    from jaxcuts._spatial import DEFAULT_THRESHOLD_SCALE
+
+    thr = 0.02 * DEFAULT_THRESHOLD_SCALE * np.asarray(jc.luminance(np.asarray(est, np.float64).sum(1)))
     ok = (bound.max(1) <= thr * (1 + 1e-5)) | (init.size >= 200)
     assert ok.all()
     # coarser than the ordinary search at the representative, on average
@@ -237,7 +239,9 @@ def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
     # over-split statistic: non-negative, at most the cut, and present
     assert np.all(res.over_split >= 0) and np.all(res.over_split <= res.cut_size)
     # the per-point steps: the nodes of the cut the point started from, plus two per split
-    size0 = np.stack([c.size for c in res.cuts_used])[res.wave, res.cluster]
+    size0 = res.start_size
+    first = res.wave == 0  # the first wave starts from the representative's cut
+    np.testing.assert_array_equal(size0[first], res.initial.size[res.cluster[first]])
     assert np.all(res.search_steps >= size0)
     assert np.all((res.search_steps - size0) % 2 == 0)
     # the default (refine): later points start from a cut at least as fine as the initial one
@@ -380,3 +384,74 @@ def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
     assert np.all(res.wave[res.clustering.representative] == 0)
     small = res.clustering.size[res.cluster] <= 16
     assert np.all(res.wave[small] == 0) and np.any(res.wave == 1)
+
+
+@pytest.mark.parametrize("quorum", [0.5, 0.75])
+def test_meet_with_a_quorum_splits_the_nodes_that_enough_cuts_split(small_run, quorum):
+    from jaxcuts._spatial import meet_of_cuts
+
+    _, _, tree, _, _ = small_run
+    rng = np.random.default_rng(7)
+    cuts = [_random_cut(tree, rng, int(rng.integers(0, 60))) for _ in range(10)]
+    group = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 2])
+    arr = np.full((len(cuts), max(map(len, cuts))), -1, np.int32)
+    for i, c in enumerate(cuts):
+        arr[i, :len(c)] = c
+    got = meet_of_cuts(tree, arr, group, 3, quorum=quorum)
+    for g in range(3):
+        members = [_strict_ancestors(tree, cuts[i]) for i in range(len(cuts)) if group[i] == g]
+        need = max(1, int(np.ceil(quorum * len(members) - 1e-9)))
+        split = {nd for s in members for nd in s if sum(nd in t for t in members) >= need}
+        row = [int(x) for x in got[g] if x >= 0]
+        assert _covers_each_light_once(tree, row), g
+        for nd in row:  # the boundary of the split set
+            assert nd not in split and (tree.parent[nd] < 0 or int(tree.parent[nd]) in split)
+        assert len(row) == len(tree.roots) + len(split)
+    # quorum 1 is the meet
+    np.testing.assert_array_equal(meet_of_cuts(tree, arr, group, 3, quorum=1.0),
+                                  meet_of_cuts(tree, arr, group, 3))
+
+
+def test_local_meets_are_the_meets_of_the_nearest_samples(small_run):
+    from jaxcuts._spatial import _local_meets, meet_of_cuts
+
+    _, pts, tree, _, res = small_run
+    samples = np.nonzero(res.wave == 0)[0]
+    later = np.nonzero(res.wave == 1)[0]
+    k = 3
+    rows, group = _local_meets(tree, pts.position, res.cluster, later, samples, res.cut[samples], k)
+    assert group.shape == later.shape and rows.shape[0] == group.max() + 1
+    rng = np.random.default_rng(1)
+    for i in rng.choice(len(later), size=min(25, len(later)), replace=False):
+        p = later[i]
+        same = samples[res.cluster[samples] == res.cluster[p]]
+        d = np.linalg.norm(pts.position[same].astype(np.float64) - pts.position[p], axis=1)
+        near = same[np.argsort(d, kind="stable")[:k]]
+        want = meet_of_cuts(tree, res.cut[near], np.zeros(len(near), int), 1)[0]
+        assert sorted(int(x) for x in rows[group[i]] if x >= 0) == sorted(int(x) for x in want if x >= 0)
+        # finer than (or equal to) the meet of all the cluster's samples
+        allm = meet_of_cuts(tree, res.cut[same], np.zeros(len(same), int), 1)[0]
+        assert (rows[group[i]] >= 0).sum() >= (allm >= 0).sum()
+
+
+def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, base = small_run
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, local=3, threshold_scale=2.0,
+                         return_cut=True)
+    rng = np.random.default_rng(2)
+    for i in rng.choice(len(pts), size=min(100, len(pts)), replace=False):
+        assert _covers_each_light_once(tree, res.cut[i]), i
+    # a higher threshold at the representative: coarser initial cuts
+    assert res.initial.size.sum() < base.initial.size.sum()
+    # each point's steps: the cut it started from plus two per split
+    assert np.all(res.search_steps >= res.start_size)
+    assert np.all((res.search_steps - res.start_size) % 2 == 0)
+    np.testing.assert_array_equal(res.cut_size, res.start_size + (res.search_steps - res.start_size) // 2)
+    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
+        jc.luminance(base.radiance), 1e-6)
+    assert float(np.mean(rel)) < 0.01
+    with pytest.raises(ValueError, match="threshold_scale"):
+        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, threshold_scale=0.5)
