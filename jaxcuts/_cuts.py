@@ -438,6 +438,25 @@ def _evaluate_pairs(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glos
     return bnd, jnp.stack(est, axis=-1)
 
 
+@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
+def _evaluate_frontier(tree: TreeArrays, node, prow, points, extra, eps, *, bound_fn, glossy: bool,
+                       oriented: bool, rays: bool):
+    """The initial frontiers' kernel: bounds ``(K,)``, estimates as visible (three ``(K,)``
+    channels) and, with `rays`, the shadow rays (`_shadow_rays`) of flat (point, node) pairs:
+    `node` ``(K,)``, `prow` ``(K,)`` rows of the chunk's point columns `points` ``(16, P)``
+    (`_pack_points`, transposed) and of `extra` ``(P, ...)``."""
+    pcols = tuple(_gather_columns(points, prow, dict(enumerate(range(16)))).values())
+    ex = None if bound_fn is None else extra[prow]
+    bnd, est, cols = _evaluate_flat(tree, node, pcols, ex, 1.0, bound_fn, glossy, oriented,
+                                    return_columns=True)
+    if not rays:
+        return bnd, est, None
+    ray = _shadow_rays(pcols[0:3], pcols[3:6], cols["kind"].astype(jnp.int32),
+                       tuple(cols[f"lpos{k}"] for k in range(3)),
+                       tuple(cols[f"lnrm{k}"] for k in range(3)), eps)
+    return bnd, est, ray
+
+
 # --------------------------------------------------------------------------------------------
 # The host side of the search
 # --------------------------------------------------------------------------------------------
@@ -1045,28 +1064,54 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         if np.any(cnt0 == 0):
             raise ValueError("initial_frontier: a point has an empty frontier")
         pi, pj = np.nonzero(present)
-        v0 = np.ones(fr.shape, bool)
-        if use_visibility and len(pi):
-            v0[pi, pj] = s.visible(pid[pi], rep[fr[pi, pj]])
         rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
         if s.unsplit is not None:
             s.unsplit[c0:c1] = cnt0
             s.initial, s.chunk0 = fr, c0
-        # only the slots holding a node are evaluated (flat pairs, as in the passes)
+        # only the slots holding a node are evaluated (flat pairs, as in the passes), as visible;
+        # the kernels also build the shadow rays, and blocked estimates are zeroed afterwards
         b0 = np.zeros((nc, kpad), np.float32)
         e0 = np.zeros((3, nc, kpad), np.float32)
         flat = pi * kpad + pj
         node0 = fr.reshape(-1)[flat]
-        vis0 = v0.reshape(-1)[flat]
+        npair = len(flat)
         b0f, e0f = b0.reshape(-1), e0.reshape(3, -1)
-        for a, e, size in _pair_chunks(len(pi), 2 * PAIR_CALL):
-            sl = pid[pi[a:e]]
-            bb, ee = clock.jax(_evaluate_pairs, tarr, _pad_rows(node0[a:e], size, -1),
-                               _pad_rows(s.point[sl], size), _pad_rows(extra[sl], size),
-                               _pad_rows(vis0[a:e], size, True), bound_fn=bound_fn,
-                               glossy=s.glossy, oriented=s.oriented)
-            b0f[flat[a:e]] = np.asarray(bb)[:e - a]
-            e0f[:, flat[a:e]] = np.asarray(ee)[:e - a].T
+        rays = s.tracer is not None
+        if rays:
+            r_org = np.empty((npair, 3), np.float32)
+            r_dir = np.empty((npair, 3), np.float32)
+            r_len = np.empty(npair, np.float32)
+        prows = _pow2(nc, 1024)
+        cpts = np.zeros((16, prows), np.float32)
+        cpts[:, :nc] = s.point[c0:c1].T
+        cpts = jnp.asarray(cpts)
+        cextra = jnp.asarray(_pad_rows(extra[c0:c1], prows))
+        # diffuse pairs first, then glossy ones: contiguous runs for the two kernels
+        glossy = s.point_glossy[pid[pi]]
+        n_diffuse = npair - int(glossy.sum())
+        if 0 < n_diffuse < npair:
+            order = np.argsort(glossy, kind="stable")
+            node0, pi, flat = node0[order], pi[order], flat[order]
+        for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
+            for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
+                a, e, k = a + lo, e + lo, e - a
+                bb, ee, ray = clock.jax(
+                    _evaluate_frontier, tarr, _pad_rows(node0[a:e], size, -1),
+                    _pad_rows(pi[a:e].astype(np.int32), size), cpts, cextra, s.ray_eps,
+                    bound_fn=bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
+                fp = flat[a:e]
+                b0f[fp] = np.asarray(bb)[:k]
+                for c in range(3):
+                    e0f[c, fp] = np.asarray(ee[c])[:k]
+                if rays:
+                    r_org[a:e] = np.asarray(ray[0])[:k]
+                    r_dir[a:e] = np.asarray(ray[1])[:k]
+                    r_len[a:e] = np.asarray(ray[2])[:k]
+        v0 = np.ones(fr.shape, bool)
+        if use_visibility and npair:
+            vis = s.unoccluded(r_org, r_dir, r_len) if rays else s.visible(pid[pi], rep[node0])
+            v0.reshape(-1)[flat] = vis
+            e0f[:, flat[~vis]] = 0.0
         q = _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
         # ---- the capacity levels ---------------------------------------------------------
         for li, cap in enumerate(caps):
