@@ -51,8 +51,8 @@ points (`k`: width of the initial frontier, padded to a power of two) so that th
 stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
 
 *Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
-of their filled slots only (`_evaluate_pairs`): padding slots cost neither a ray nor a kernel
-lane. With ``return_cut=True`` the finished frontiers are kept as blocks (node ids and the
+of their filled slots only (`_evaluate_frontier`, the passes' column kernel, which also builds
+their shadow rays): padding slots cost neither a ray nor a kernel lane. With ``return_cut=True`` the finished frontiers are kept as blocks (node ids and the
 visibility of their representatives) and assembled into ``(n, max cut)`` arrays at the end
 (`CutResult.cut`, `CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits
 of nodes still in their initial-frontier slot (`CutResult.unsplit`).
@@ -431,8 +431,9 @@ def _admit(pool: Pool, row, point, extra):
 def _evaluate_pairs(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
                     oriented: bool):
     """Bounds ``(K,)`` and estimates ``(K, 3)`` of flat (point, node) pairs: `node` ``(K,)``,
-    packed `point` rows ``(K, 16)`` (`_pack_points`), `extra` ``(K, ...)``, `vis` ``(K,)`` (the
-    initial frontiers: only their filled slots)."""
+    packed `point` rows ``(K, 16)`` (`_pack_points`), `extra` ``(K, ...)``, `vis` ``(K,)``: for
+    callers holding per-pair point rows (`jaxcuts._spatial.node_bounds_at`); the search itself
+    uses `_evaluate_frontier`."""
     pcols = tuple(point[:, c] for c in range(16))
     bnd, est = _evaluate_flat(tree, node, pcols, extra, vis, bound_fn, glossy, oriented)
     return bnd, jnp.stack(est, axis=-1)
