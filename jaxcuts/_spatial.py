@@ -451,43 +451,20 @@ def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility
 
 
 PAIR_TILE = 1 << 15
-_PAIRS = None
-
-
-def _pairs_kernel():
-    """The search's flat (point, node) kernel (`jaxcuts._cuts._evaluate_pairs`), or, where that
-    module has none, the same evaluation through `evaluate_nodes` (jitted here)."""
-    global _PAIRS
-    if _PAIRS is not None:
-        return _PAIRS
-    try:
-        from ._cuts import _evaluate_pairs as kernel
-    except ImportError:  # pragma: no cover - depends on the search module's version
-        import functools
-
-        import jax
-
-        from ._cuts import _unpack_points, evaluate_nodes
-
-        @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
-        def kernel(tarr, node, point, extra, vis, *, bound_fn, glossy, oriented):
-            return evaluate_nodes(tarr, node, _unpack_points(point, extra), vis, bound_fn)
-    _PAIRS = kernel
-    return kernel
 
 
 def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int = PAIR_TILE):
     """Ordinary error bounds (luminance) of the nodes ``nodes[i, :]`` at shading point `i`.
 
     `nodes` is `(n, K)` int, -1 for none (bound 0). Only the filled (point, node) pairs are
-    evaluated, as flat lists of one fixed length `tile` (the search's `_evaluate_pairs` kernel), so
-    that any `(n, K)` compiles once. Used for the over-split test and for progressive coarsening.
+    evaluated, as flat lists of one fixed length `tile`, by the search's initial-frontier kernel
+    (`jaxcuts._cuts._evaluate_frontier`, on the points' attribute columns), so that any `(n, K)`
+    compiles once per power-of-two point count. Used for the over-split test and for progressive
+    coarsening.
     """
     import jax.numpy as jnp
 
-    from ._cuts import _pack_points, _pad_rows, tree_arrays
-
-    evaluate_pairs = _pairs_kernel()
+    from ._cuts import _evaluate_frontier, _pack_points, _pad_rows, _pow2, tree_arrays
 
     nodes = np.asarray(nodes, np.int32)
     n, k = nodes.shape
@@ -501,15 +478,18 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
                           np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
                           np.asarray(materials.specular, np.float32)[mat],
                           np.asarray(materials.exponent, np.float32)[mat])
+    cols = np.zeros((16, _pow2(n, 1024)), np.float32)
+    cols[:, :n] = packed.T
+    cols = jnp.asarray(cols)
+    extra = jnp.zeros((1, 1), jnp.float32)
     node = nodes[r, c]
+    row = r.astype(np.int32)
     bound = np.empty(len(r), np.float32)
-    extra = jnp.zeros((tile, 1), jnp.float32)
-    vis = jnp.ones(tile, bool)
     for s in range(0, len(r), tile):
         e = min(len(r), s + tile)
-        b, _ = evaluate_pairs(tarr, jnp.asarray(_pad_rows(node[s:e], tile, -1)),
-                               jnp.asarray(_pad_rows(packed[r[s:e]], tile)), extra, vis,
-                               bound_fn=None, glossy=True, oriented=True)
+        b, _, _ = _evaluate_frontier(tarr, _pad_rows(node[s:e], tile, -1), _pad_rows(row[s:e], tile),
+                                     cols, extra, jnp.float32(0), bound_fn=None, glossy=True,
+                                     oriented=True, rays=False)
         bound[s:e] = np.asarray(b)[:e - s]
     out[r, c] = bound
     return out
