@@ -640,28 +640,33 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     size = cuts.size[cid]
     width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
     for wdt in np.unique(width):
-        sel = np.nonzero(width == wdt)[0]
-        rows = cuts.cut[cid[sel]]
-        rows = rows[:, :wdt] if rows.shape[1] >= wdt else np.pad(
-            rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
-        pts = points.subset(idx[sel])
-        res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
-                     max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
-                     return_cut=over_split or return_cut, progress=progress)
-        _add_stats(acc, res.stats)
-        for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
-            out[k][sel] = getattr(res, k)
-        if over_split:
-            import time
+        group_sel = np.nonzero(width == wdt)[0]
+        # bounded memory: the final cuts and the over-split count hold (points, max cut) arrays
+        # (int64 temporaries), so a call takes at most 2^23 frontier slots' worth of points
+        step = max(4096, (1 << 23) // int(wdt))
+        for a in range(0, len(group_sel), step):
+            sel = group_sel[a:a + step]
+            rows = cuts.cut[cid[sel]]
+            rows = rows[:, :wdt] if rows.shape[1] >= wdt else np.pad(
+                rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+            pts = points.subset(idx[sel])
+            res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
+                         max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
+                         return_cut=over_split or return_cut, progress=progress)
+            _add_stats(acc, res.stats)
+            for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
+                out[k][sel] = getattr(res, k)
+            if over_split:
+                import time
 
-            t0 = time.perf_counter()
-            out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
-                                                      res.radiance, error_ratio, among=rows)
-            out["over_split_all"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
-                                                          res.radiance, error_ratio)
-            acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
-        if return_cut:
-            cut_parts.append((idx[sel], res.cut))
+                t0 = time.perf_counter()
+                out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
+                                                          res.radiance, error_ratio, among=rows)
+                out["over_split_all"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
+                                                              res.radiance, error_ratio)
+                acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
+            if return_cut:
+                cut_parts.append((idx[sel], res.cut))
     return out, cut_parts
 
 
