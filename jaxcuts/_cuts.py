@@ -52,10 +52,11 @@ stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any
 
 *Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
 of their filled slots only (`_evaluate_frontier`, the passes' column kernel, which also builds
-their shadow rays): padding slots cost neither a ray nor a kernel lane. With ``return_cut=True`` the finished frontiers are kept as blocks (node ids and the
-visibility of their representatives) and assembled into ``(n, max cut)`` arrays at the end
-(`CutResult.cut`, `CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits
-of nodes still in their initial-frontier slot (`CutResult.unsplit`).
+their shadow rays): padding slots cost neither a ray nor a kernel lane. With
+``return_cut=True`` the finished frontiers are kept as blocks (node ids and the visibility of
+their representatives) and assembled into ``(n, max cut)`` arrays at the end (`CutResult.cut`,
+`CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits of nodes still in
+their initial-frontier slot (`CutResult.unsplit`).
 
 **The reference** (`heap_cut`) is Walter's sequential max-heap algorithm, one point at a time,
 with the same bound and estimate functions (called on single nodes), for tests.
@@ -329,11 +330,6 @@ def _pack_points(x, n, wo, albedo, specular, exponent):
     """Point attributes as rows of 16 floats: x, n, wo, albedo, specular, exponent."""
     return np.concatenate([x, n, wo, albedo, specular, np.asarray(exponent)[:, None]],
                           axis=1).astype(np.float32)
-
-
-def _unpack_points(p, extra) -> PointData:
-    return PointData(p[..., 0:3], p[..., 3:6], p[..., 6:9], p[..., 9:12], p[..., 12:15], p[..., 15],
-                     extra)
 
 
 def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
