@@ -388,31 +388,42 @@ def _shadow_rays(x, n, kind, lpos, lnormal, eps):
     return jnp.stack(origin, -1), jnp.stack(direction, -1), tmax
 
 
+def _point_columns(points, row):
+    """The 16 point columns (`_pack_points` order) of rows `row` of the ``(16, P)`` table."""
+    return tuple(_gather_columns(points, row, dict(enumerate(range(16)))).values())
+
+
+def _rays_to_representatives(pcols, cols, eps):
+    """`_shadow_rays` from the points of `pcols` to the representatives of the nodes whose tree
+    columns are `cols` (as `_tree_columns` gathers them)."""
+    vec = lambda name: tuple(cols[f"{name}{k}"] for k in range(3))  # noqa: E731
+    return _shadow_rays(pcols[0:3], pcols[3:6], cols["kind"].astype(jnp.int32), vec("lpos"),
+                        vec("lnrm"), eps)
+
+
 @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
-def _apply(pool: Pool, tree: TreeArrays, row, children, vis, eps, *, bound_fn, glossy: bool,
+def _apply(pool: Pool, tree: TreeArrays, row, children, eps, *, bound_fn, glossy: bool,
            oriented: bool, rays: bool):
-    """One pass, part 2: bounds ``(2, size)`` and estimates (three ``(2, size)`` channels) of the
-    children ``(2, size)`` of the splits at pool rows `row` ``(size,)``, with visibilities `vis`
-    ``(2, size)``. Each split's point columns are gathered once and shared by its two children.
+    """One pass, part 2: bounds ``(2, size)`` and estimates as visible (three ``(2, size)``
+    channels; the host zeroes the blocked ones) of the children ``(2, size)`` of the splits at
+    pool rows `row` ``(size,)``. Each split's point columns are gathered once and shared by its
+    two children.
 
     With `rays`, also the shadow rays (`_shadow_rays`, offset `eps`) from each point to the
     representative of its second child (``children[1]``: the child whose representative is new),
     so that the host hands them to Embree as they are.
     """
-    pcols = tuple(c[None, :] for c in _gather_columns(pool.point, row, dict(enumerate(range(16)))).values())
+    pcols = _point_columns(pool.point, row)
     extra = None
     if bound_fn is not None:
         extra = pool.extra[row]
         extra = jnp.broadcast_to(extra[None], (2,) + extra.shape)
     # the channels stay separate outputs: a stacked (3, ...) output is not vectorized by XLA:CPU
-    bnd, est, cols = _evaluate_flat(tree, children, pcols, extra, vis, bound_fn, glossy, oriented,
-                                    return_columns=True)
+    bnd, est, cols = _evaluate_flat(tree, children, tuple(c[None, :] for c in pcols), extra, 1.0,
+                                    bound_fn, glossy, oriented, return_columns=True)
     if not rays:
         return bnd, est, None
-    ray = _shadow_rays(tuple(pcols[k][0] for k in range(3)), tuple(pcols[3 + k][0] for k in range(3)),
-                       cols["kind"][1].astype(jnp.int32), tuple(cols[f"lpos{k}"][1] for k in range(3)),
-                       tuple(cols[f"lnrm{k}"][1] for k in range(3)), eps)
-    return bnd, est, ray
+    return bnd, est, _rays_to_representatives(pcols, {k: v[1] for k, v in cols.items()}, eps)
 
 
 @functools.partial(jax.jit, donate_argnums=(0,))
@@ -423,18 +434,6 @@ def _admit(pool: Pool, row, point, extra):
     return Pool(point=pool.point.at[:, row].set(point.T, **d), extra=pool.extra.at[row].set(extra, **d))
 
 
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented"))
-def _evaluate_pairs(tree: TreeArrays, node, point, extra, vis, *, bound_fn, glossy: bool,
-                    oriented: bool):
-    """Bounds ``(K,)`` and estimates ``(K, 3)`` of flat (point, node) pairs: `node` ``(K,)``,
-    packed `point` rows ``(K, 16)`` (`_pack_points`), `extra` ``(K, ...)``, `vis` ``(K,)``: for
-    callers holding per-pair point rows (`jaxcuts._spatial.node_bounds_at`); the search itself
-    uses `_evaluate_frontier`."""
-    pcols = tuple(point[:, c] for c in range(16))
-    bnd, est = _evaluate_flat(tree, node, pcols, extra, vis, bound_fn, glossy, oriented)
-    return bnd, jnp.stack(est, axis=-1)
-
-
 @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
 def _evaluate_frontier(tree: TreeArrays, node, prow, points, extra, eps, *, bound_fn, glossy: bool,
                        oriented: bool, rays: bool):
@@ -442,16 +441,13 @@ def _evaluate_frontier(tree: TreeArrays, node, prow, points, extra, eps, *, boun
     channels) and, with `rays`, the shadow rays (`_shadow_rays`) of flat (point, node) pairs:
     `node` ``(K,)``, `prow` ``(K,)`` rows of the chunk's point columns `points` ``(16, P)``
     (`_pack_points`, transposed) and of `extra` ``(P, ...)``."""
-    pcols = tuple(_gather_columns(points, prow, dict(enumerate(range(16)))).values())
+    pcols = _point_columns(points, prow)
     ex = None if bound_fn is None else extra[prow]
     bnd, est, cols = _evaluate_flat(tree, node, pcols, ex, 1.0, bound_fn, glossy, oriented,
                                     return_columns=True)
     if not rays:
         return bnd, est, None
-    ray = _shadow_rays(pcols[0:3], pcols[3:6], cols["kind"].astype(jnp.int32),
-                       tuple(cols[f"lpos{k}"] for k in range(3)),
-                       tuple(cols[f"lnrm{k}"] for k in range(3)), eps)
-    return bnd, est, ray
+    return bnd, est, _rays_to_representatives(pcols, cols, eps)
 
 
 # --------------------------------------------------------------------------------------------
@@ -603,7 +599,6 @@ class _Search:
         # an Embree-backed visibility: the pass kernels build the shadow rays themselves
         self.tracer = getattr(vis_fn, "tracer", None) if use_visibility else None
         self.ray_eps = jnp.float32(getattr(vis_fn, "ray_epsilon", 0.0))
-        self._ones: dict[int, jnp.ndarray] = {}
 
     def visible(self, pid, light):
         t0 = time.perf_counter()
@@ -616,12 +611,6 @@ class _Search:
         t0 = time.perf_counter()
         v = self.tracer.unoccluded(origin, direction, tmax)
         self.clock.t["visibility"] += time.perf_counter() - t0
-        return v
-
-    def all_visible(self, size: int):
-        v = self._ones.get(size)
-        if v is None:
-            v = self._ones[size] = jnp.ones((2, size), bool)
         return v
 
     def ensure_pool(self, rows: int):
@@ -722,10 +711,7 @@ def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
     Cheaper than the kernel on XLA:CPU: no copy of the bounds to the device and back."""
     bound = h.bound
     maxb = bound.max(axis=1)
-    total = h.total.astype(np.float32)
-    lum = (np.float32(_LUMA[0]) * total[0] + np.float32(_LUMA[1]) * total[1]
-           + np.float32(_LUMA[2]) * total[2])
-    threshold = np.float32(error_ratio) * lum
+    threshold = np.float32(error_ratio) * luminance(h.total.T.astype(np.float32))
     any_cand = (h.count > 0) & (maxb > threshold)
     # bound > threshold  <=>  bound >= nextafter(threshold, inf)
     lo = np.maximum(np.float32(split_fraction) * maxb, np.nextafter(threshold, np.float32(np.inf)))
@@ -844,7 +830,7 @@ def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
                     k = e - a
                     bb, ee, ray = clock.jax(
                         _apply, s.pool, s.tarr, _pad_rows(pb[part].astype(np.int32), size),
-                        _pad_rows(children[:, part].T, size).T, s.all_visible(size), s.ray_eps,
+                        _pad_rows(children[:, part].T, size).T, s.ray_eps,
                         bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
                     for c in range(3):
                         est[:, c, part] = np.asarray(ee[c])[:, :k]
