@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 
@@ -657,8 +658,6 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
             for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
                 out[k][sel] = getattr(res, k)
             if over_split:
-                import time
-
                 t0 = time.perf_counter()
                 out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
                                                           res.radiance, error_ratio, among=rows)
@@ -824,9 +823,9 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     d2 = ((pos[later][:, None, :] - pos[samples[np.maximum(cand, 0)]]) ** 2).sum(-1)
     d2 = np.where(cand >= 0, d2, np.inf)
     kk = min(int(k), width)
-    near = np.take_along_axis(cand, np.argsort(d2, axis=1, kind="stable")[:, :kk], axis=1)
-    near = np.where(np.take_along_axis(d2, np.argsort(d2, axis=1, kind="stable")[:, :kk], axis=1)
-                    < np.inf, near, -1)
+    order = np.argsort(d2, axis=1, kind="stable")[:, :kk]
+    near = np.where(np.take_along_axis(d2, order, axis=1) < np.inf,
+                    np.take_along_axis(cand, order, axis=1), -1)
     near = np.sort(near, axis=1)
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
@@ -972,8 +971,6 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     ``time_initial_cuts_s`` (the representatives' searches, all stages), ``time_search_s``,
     ``time_visibility_s``, ``time_shading_s``, ``compile_s``, ``time_coarsen_s``, ``passes``.
     """
-    import time
-
     from ._cuts import SPLIT_FRACTION
 
     coarsen = DEFAULT_COARSEN if coarsen is None else coarsen
