@@ -537,26 +537,6 @@ class _Batch:
     steps: np.ndarray
     rays: np.ndarray
 
-    @staticmethod
-    def concat(parts: list["_Batch"]) -> "_Batch | None":
-        parts = [p for p in parts if len(p.pid)]
-        if not parts:
-            return None
-        w = max(p.node.shape[1] for p in parts)
-
-        def widen(a, value):
-            if a.shape[-1] == w:
-                return a
-            out = np.full(a.shape[:-1] + (w,), value, a.dtype)
-            out[..., :a.shape[-1]] = a
-            return out
-
-        fields = dict(node=-1, bound=0, vis=False)
-        cat = {f: np.concatenate([widen(getattr(p, f), v) for p in parts]) for f, v in fields.items()}
-        est = np.concatenate([widen(p.est, 0) for p in parts], axis=1)
-        return _Batch(np.concatenate([p.pid for p in parts]), cat["node"], cat["bound"], est,
-                      cat["vis"], *(np.concatenate([getattr(p, f) for p in parts])
-                                    for f in ("count", "steps", "rays")))
 
 
 class _Search:
@@ -691,16 +671,17 @@ def _pair_chunks(m: int, big: int = PAIR_CALL):
         a += small
 
 
-def _level(s: _Search, q: _Batch, cap: int, last: bool) -> _Batch | None:
-    """Run the pools of capacity `cap` over the queued points `q` (a smaller pool takes over the
-    last few points). **Returns:** the points that outgrew `cap`, or None."""
+def _level(s: _Search, q: list[_Batch], cap: int, last: bool) -> list[_Batch]:
+    """Run the pools of capacity `cap` over the queued points `q` (batches, admitted in order; a
+    smaller pool takes over the last few points). **Returns:** the batches of points that outgrew
+    `cap` (kept as they were taken: the next level admits from them in turn, no copy)."""
     overflow: list[_Batch] = []
-    rows = min(_pow2_floor(max(16, POOL_SLOTS // cap)), _pow2(len(q.pid), 16))
+    rows = min(_pow2_floor(max(16, POOL_SLOTS // cap)), _pow2(sum(len(b.pid) for b in q), 16))
     s.ensure_pool(POOL_SLOTS // FIRST_CAPACITY)
-    while q is not None:
+    while q:
         q = _run_pool(s, q, _Rows(rows, cap), overflow, last)
         rows = max(16, rows // 16)
-    return _Batch.concat(overflow)
+    return [b for b in overflow if len(b.pid)]
 
 
 def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
@@ -723,13 +704,13 @@ def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
     return idx, any_cand
 
 
-def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) -> int:
-    """Move queued points ``q[head:head+k]`` into the free rows; returns `k`."""
+def _admit_rows(h: _Rows, q: _Batch, head: int, free: np.ndarray) -> int:
+    """Move queued points ``q[head:head+k]`` into the free rows ``free[:k]`` of the host frontier
+    (the device pool rows follow in `_admit_points`); returns `k`."""
     k = min(len(free), len(q.pid) - head)
     r = free[:k]
     sl = slice(head, head + k)
     w = q.node.shape[1]
-    ids = q.pid[sl]
     h.node[r] = -1
     h.node[r, :w] = q.node[sl]
     h.bound[r, :w] = q.bound[sl]
@@ -737,32 +718,41 @@ def _admit_rows(s: _Search, h: _Rows, q: _Batch, head: int, free: np.ndarray) ->
     h.vis[r, :w] = q.vis[sl]
     h.total[:, r] = q.est[:, sl].sum(axis=2, dtype=np.float64)
     h.count[r], h.steps[r], h.rays[r] = q.count[sl], q.steps[sl], q.rays[sl]
-    h.pid[r] = ids
-    oob = s.pool.point.shape[1]
-    kr = _bucket16(k, 64, oob)
-    s.pool = s.clock.jax(_admit, s.pool, _pad_rows(r.astype(np.int32), kr, oob),
-                         _pad_rows(s.point[ids], kr), _pad_rows(s.extra[ids], kr))
+    h.pid[r] = q.pid[sl]
     return k
 
 
-def _run_pool(s: _Search, q: _Batch, h: _Rows, overflow: list, last: bool):
-    """Passes of one pool until its queue is empty and few points are left.
+def _admit_points(s: _Search, h: _Rows, r: np.ndarray):
+    """Write the point attributes of the newly admitted rows `r` into the device pool (one call)."""
+    ids = h.pid[r]
+    oob = s.pool.point.shape[1]
+    kr = _bucket16(len(r), 64, oob)
+    s.pool = s.clock.jax(_admit, s.pool, _pad_rows(r.astype(np.int32), kr, oob),
+                         _pad_rows(s.point[ids], kr), _pad_rows(s.extra[ids], kr))
 
-    **Returns:** those few points (to continue in a smaller pool), or None when all are done.
+
+def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool) -> list[_Batch]:
+    """Passes of one pool until its queue `q` is empty and few points are left.
+
+    **Returns:** those few points (to continue in a smaller pool), or ``[]`` when all are done.
     """
     clock, cap, rows = s.clock, h.cap, h.rows
-    nq = len(q.pid)
-    head = 0
+    qi, head = 0, 0  # next queued point: q[qi].pid[head]
     while True:
-        free = np.nonzero(h.pid < 0)[0]
-        if head < nq and len(free):
-            head += _admit_rows(s, h, q, head, free)
+        free0 = free = np.nonzero(h.pid < 0)[0]
+        while qi < len(q) and len(free):
+            k = _admit_rows(h, q[qi], head, free)
+            free, head = free[k:], head + k
+            if head >= len(q[qi].pid):
+                qi, head = qi + 1, 0
+        if len(free) < len(free0):
+            _admit_points(s, h, free0[:len(free0) - len(free)])
         active = h.pid >= 0
         n_active = int(active.sum())
         if n_active == 0:
-            return None
-        if head >= nq and rows >= 256 and n_active <= rows // 16:
-            return h.take(np.nonzero(active)[0])  # few points left: a smaller pool is cheaper
+            return []
+        if qi >= len(q) and rows >= 256 and n_active <= rows // 16:
+            return [h.take(np.nonzero(active)[0])]  # few points left: a smaller pool is cheaper
         # ---- select and compact ------------------------------------------------------------
         t_sel = time.perf_counter()
         idx, any_cand = _select_host(h, s.error_ratio, s.max_cut, s.split_fraction)
@@ -1095,13 +1085,13 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
             vis = s.unoccluded(r_org, r_dir, r_len) if rays else s.visible(pid[pi], rep[node0])
             v0.reshape(-1)[flat] = vis
             e0f[:, flat[~vis]] = 0.0
-        q = _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
+        q = [_Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)]
         # ---- the capacity levels ---------------------------------------------------------
         for li, cap in enumerate(caps):
-            if q is None:
+            if not q:
                 break
             q = _level(s, q, cap, li == len(caps) - 1)
-        assert q is None, "points left over after the last capacity level"
+        assert not q, "points left over after the last capacity level"
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
