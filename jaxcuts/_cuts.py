@@ -523,6 +523,15 @@ def _pad_rows(a, size, value=0):
     return out
 
 
+def _pad_cols(a, size, value=0):
+    """`_pad_rows` along the last axis."""
+    if a.shape[-1] == size:
+        return a
+    out = np.full(a.shape[:-1] + (size,), value, a.dtype)
+    out[..., :a.shape[-1]] = a
+    return out
+
+
 @dataclasses.dataclass
 class _Batch:
     """Points waiting for a pool: frontier rows of width `w` (node ids, bounds, estimates,
@@ -780,14 +789,24 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
         done = active & ~over & (~any_cand | (h.count >= s.max_cut))
         m = len(pb)
         if m:
+            # diffuse points take the kernel without the glossy lobe (several times cheaper): the
+            # pairs are ordered diffuse first (stable, and a row's pairs share the flag, so each
+            # row's sums below keep their order) and the two kernels read contiguous runs
+            glossy = s.point_glossy[h.pid[pb]]
+            n_diffuse = m - int(np.count_nonzero(glossy))
+            if 0 < n_diffuse < m:
+                order = np.argsort(glossy, kind="stable")
+                idx, pb, rank = idx[order], pb[order], rank[order]
             # ---- children, shadow rays (Embree), evaluation (JAX) -------------------------
             src = idx
             dst = pb * cap + h.count[pb] + rank
             parent = h.node_f[src]
             lc, rc = s.left[parent], s.right[parent]
             same = s.rep[lc] == s.rep[parent]
-            keep = np.where(same, lc, rc)
-            new = np.where(same, rc, lc)
+            children = np.empty((2, m), np.int32)  # (keep, new)
+            children[0] = np.where(same, lc, rc)
+            children[1] = np.where(same, rc, lc)
+            keep, new = children
             pid = h.pid[pb]
             if s.unsplit is not None:  # splits of a node still in its initial-frontier slot
                 slot = src - pb * cap
@@ -797,48 +816,36 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
                 np.subtract.at(s.unsplit, pid[orig], 1)
             # the kernels evaluate the children as visible and the invisible estimates are zeroed
             # afterwards (exactly what the kernel gives for V = 0: its estimate is linear in V)
-            children = np.stack([keep, new]).astype(np.int32)  # (2, m)
             vis_keep = h.vis_f[src]
             est = np.empty((2, 3, m), np.float32)  # (child, channel, pair)
-            bnd = np.empty((m, 2), np.float32)
+            bnd = np.empty((2, m), np.float32)
             rays = s.tracer is not None
             if rays:  # the kernels build the new representatives' shadow rays
                 r_org = np.empty((m, 3), np.float32)
                 r_dir = np.empty((m, 3), np.float32)
                 r_len = np.empty(m, np.float32)
-            # diffuse points take the kernel without the glossy lobe (several times cheaper)
-            glossy = s.point_glossy[pid]
-            for flag in (False, True):
-                sub = np.flatnonzero(glossy == flag)
-                if len(sub) == m:
-                    sub = None  # all of them: no gather
-                    n_sub = m
-                else:
-                    n_sub = len(sub)
-                for a, e, size in _pair_chunks(n_sub):
-                    part = slice(a, e) if sub is None else sub[a:e]
-                    k = e - a
+            for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, m)):
+                for a, e, size in _pair_chunks(hi - lo):
+                    a, e, k = a + lo, e + lo, e - a
                     bb, ee, ray = clock.jax(
-                        _apply, s.pool, s.tarr, _pad_rows(pb[part].astype(np.int32), size),
-                        _pad_rows(children[:, part].T, size).T, s.ray_eps,
+                        _apply, s.pool, s.tarr, _pad_rows(pb[a:e].astype(np.int32), size),
+                        _pad_cols(children[:, a:e], size), s.ray_eps,
                         bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
                     for c in range(3):
-                        est[:, c, part] = np.asarray(ee[c])[:, :k]
-                    bnd[part] = np.asarray(bb)[:, :k].T
+                        est[:, c, a:e] = np.asarray(ee[c])[:, :k]
+                    bnd[:, a:e] = np.asarray(bb)[:, :k]
                     if rays:
-                        r_org[part] = np.asarray(ray[0])[:k]
-                        r_dir[part] = np.asarray(ray[1])[:k]
-                        r_len[part] = np.asarray(ray[2])[:k]
-                if sub is None:
-                    break
+                        r_org[a:e] = np.asarray(ray[0])[:k]
+                        r_dir[a:e] = np.asarray(ray[1])[:k]
+                        r_len[a:e] = np.asarray(ray[2])[:k]
             if rays:
                 vis_new = s.unoccluded(r_org, r_dir, r_len)
             elif s.use_visibility:
                 vis_new = s.visible(pid, s.rep[new])
             else:
                 vis_new = np.ones(m, bool)
-            est[0][:, ~vis_keep] = 0.0
-            est[1][:, ~vis_new] = 0.0
+            np.multiply(est[0], vis_keep, out=est[0])  # (an order of magnitude cheaper than a mask)
+            np.multiply(est[1], vis_new, out=est[1])
             h.node_f[src] = keep
             h.node_f[dst] = new
             for c in range(3):  # one channel at a time: 1-D fancy indexing is the fast path
@@ -849,8 +856,8 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
                 h.total[c] += np.bincount(pb, delta, minlength=rows)
                 ec[src] = est[0, c]
                 ec[dst] = est[1, c]
-            h.bound_f[src] = bnd[:, 0]
-            h.bound_f[dst] = bnd[:, 1]
+            h.bound_f[src] = bnd[0]
+            h.bound_f[dst] = bnd[1]
             h.vis_f[dst] = vis_new
             nrow = nrow.astype(np.int32)
             h.count += nrow
