@@ -12,41 +12,40 @@ most ``threshold = error_ratio * Y(estimate)`` or the cut holds `max_cut` nodes 
 visibility of its representative. Slots ``0..count-1`` are filled; a split writes one child in the
 parent's slot and the other at ``count``, so the frontier never has holes. One *pass*:
 
-1. Selection (`_select_host`, numpy, on the ``(B, C)`` bounds): each point's threshold
-   ``error_ratio * Y(running total)``; the slots to split are those whose bound exceeds
+1. Selection (`jaxcuts._frontier.select_pass`, numba, on the ``(B, C)`` bounds): each point's
+   threshold ``error_ratio * Y(running total)``; the slots to split are those whose bound exceeds
    ``max(threshold, split_fraction * largest bound)`` -- the nodes the heap would split next, in
    its order, unless its threshold rose above them first; with the default fraction 0.5 the cuts
    stay within 1 % of the heap's (tests: 3 %). In a pass where that would take a cut past
-   `max_cut`, the kernel `_select` decides instead: it raises the fraction towards 1 (the largest
-   first) and the host trims the excess, so `max_cut` is exact.
-2. The host compacts the mask (``np.flatnonzero``: an order of magnitude cheaper than
-   ``jnp.nonzero`` on XLA:CPU) and finds the children; the child holding the parent's
-   representative keeps its cached visibility.
-3. `_apply` (jit, two static sizes) evaluates only the ``2 S`` children: bound and estimate on
+   `max_cut`, the fraction is raised towards 1 (the largest first) and the excess trimmed, so
+   `max_cut` is exact. The same loop compacts the selection into pairs (diffuse points' first)
+   and finds the children; the child holding the parent's representative keeps its cached
+   visibility.
+2. `_apply` (jit, two static sizes) evaluates only the ``2 S`` children: bound and estimate on
    1-D component arrays, with the tree's and the points' attributes gathered column by column
    (`TreeArrays.cols`, `Pool.point`) so that XLA:CPU vectorizes the fused arithmetic (diffuse
    points take a kernel without the glossy lobe). The same kernel builds the shadow rays of the
    new representatives (`_shadow_rays`), which go to Embree as **one batch** per pass
    (`jaxcuts._embree.Tracer.unoccluded`; a plain `visibility_fn` gets points and light indices
-   instead). The host zeroes the estimates of the invisible children and scatters the children
-   into its frontier arrays (estimates channel by channel).
+   instead).
+3. `jaxcuts._frontier.apply_pass` (numba) zeroes the estimates of the invisible children, writes
+   the children into the frontier arrays and updates the running totals.
 
 Points whose frontier has converged (or reached `max_cut`) leave the pool and queued points take
 their rows; points that would overflow the capacity move, with their frontier, to the pool of the
 next capacity level (``C = 64, 256, ...`` up to `max_cut`); the last few points of a level continue
 in a pool 16 times smaller. All shapes are static and bucketed (pool rows, capacity, pair counts,
 node count in powers of two), so a second render compiles nothing, and the work follows the nodes
-evaluated plus an ``O(B C)`` selection per pass (a few operations per slot).
+evaluated plus a selection that reads each filled slot a few times per pass.
 
 *Where the state lives*: the frontiers are numpy arrays on the host (the JAX device here is the
 same CPU); the device holds the tree (`TreeArrays`) and the pool's point attributes (`Pool`), the
-kernels return the children's values and rays. (A frontier held in donated device
-buffers was slower: XLA:CPU copies a buffer that is both gathered from and scattered into, and its
-scatters into large buffers are slow.)
+kernels return the children's values and rays. The host side of a pass is two compiled loops
+(`jaxcuts._frontier`): as numpy it took some twenty whole-array fancy-indexing operations per
+pass and about half of a warm render.
 
-*Memory*: a pool holds ``B * C = 2^20`` frontier slots (`POOL_SLOTS`), 21 bytes each (about 22 MB)
-plus the selection's temporaries (about as much), whatever the capacity (``B = 16384`` points at
-``C = 64``, ``1024`` at ``C = 1024``); shading points are processed in chunks of ``2^22 / k``
+*Memory*: a pool holds ``B * C = 2^20`` frontier slots (`POOL_SLOTS`), 21 bytes each (about 22 MB),
+whatever the capacity (``B = 16384`` points at ``C = 64``, ``1024`` at ``C = 1024``); shading points are processed in chunks of ``2^22 / k``
 points (`k`: width of the initial frontier, padded to a power of two) so that the initial frontiers
 stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
 
@@ -77,8 +76,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
+from ._frontier import apply_pass, select_pass
 from ._lights import DIRECTIONAL, ORIENTED
-from ._radiometry import contribution, luminance
+from ._radiometry import contribution
 
 POOL_SLOTS = 1 << 20
 CHUNK_SLOTS = 1 << 22
@@ -317,9 +317,8 @@ class Pool(NamedTuple):
     """Device state of the pools: per-row point attributes, written once per admitted point.
 
     The frontiers themselves (node ids, bounds, estimates, visibilities, running totals, counters)
-    live on the host (`_Rows`), which does the compaction; each pass hands the bounds to `_select`
-    and gets the children's bounds and estimates back from `_apply`. (Keeping a frontier array in
-    the donated device state costs more in XLA:CPU's scatters than the per-pass copy of the bounds.)
+    live on the host (`_Rows`), which selects and compacts the splits (`jaxcuts._frontier`); each
+    pass gets the children's bounds, estimates and shadow rays back from `_apply`.
     """
 
     point: jnp.ndarray  # (16, ROWS) float32 columns: x, n, wo, albedo, specular, exponent
@@ -335,43 +334,6 @@ def _pack_points(x, n, wo, albedo, specular, exponent):
 def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
     return Pool(point=jnp.zeros((16, rows), jnp.float32),
                 extra=jnp.zeros((rows,) + tuple(extra_shape), extra_dtype))
-
-
-@functools.partial(jax.jit, static_argnames=("rows", "cap", "max_cut", "split_fraction"))
-def _select(bound, total, count, error_ratio, *, rows: int, cap: int, max_cut: int,
-            split_fraction: float):
-    """One pass, part 1: the slots to split (mask ``(rows, cap)``) and whether each row has a node
-    over its threshold, from the frontiers' bounds ``(rows, cap)``, totals and sizes.
-
-    A slot is split when its bound exceeds ``threshold = error_ratio * Y(total)`` and
-    ``split_fraction`` times the row's largest bound. When that would take the cut past `max_cut`,
-    the fraction is raised (0.75, 0.9, 0.97, 1) until it fits: the largest bounds go first, as in
-    the heap (the host trims any remaining excess).
-    """
-    bnd = bound
-    slot = jnp.arange(cap, dtype=jnp.int32)[None, :]
-    valid = slot < count[:, None]
-    bnd = jnp.where(valid, bnd, 0.0)
-    threshold = error_ratio * luminance(total)
-    maxb = jnp.max(bnd, axis=1)
-    cand = valid & (bnd > threshold[:, None])
-    any_cand = (count > 0) & (maxb > threshold)
-    budget = max_cut - count
-    sel = cand & (bnd >= (split_fraction * maxb)[:, None])
-    nsel = jnp.sum(sel, axis=1, dtype=jnp.int32)
-
-    def ladder(sel, nsel):
-        for frac in (0.75, 0.9, 0.97, 1.0):
-            if frac <= split_fraction:
-                continue
-            over = nsel > budget
-            tighter = cand & (bnd >= (frac * maxb)[:, None])
-            sel = jnp.where(over[:, None], tighter, sel)
-            nsel = jnp.where(over, jnp.sum(tighter, axis=1, dtype=jnp.int32), nsel)
-        return sel
-
-    sel = jax.lax.cond(jnp.any(nsel > budget), ladder, lambda sel, nsel: sel, sel, nsel)
-    return sel, any_cand
 
 
 def _shadow_rays(x, n, kind, lpos, lnormal, eps):
@@ -610,8 +572,8 @@ class _Search:
 class _Rows:
     """Host mirror of a pool of `rows` points with frontiers of capacity `cap`.
 
-    Frontier arrays are ``(rows, cap)``; the per-pair updates go through their flat views (flat
-    fancy indexing is several times faster in numpy than 2-D).
+    Frontier arrays are ``(rows, cap)``; `jaxcuts._frontier.apply_pass` writes the children
+    through their flat views.
     """
 
     def __init__(self, rows: int, cap: int):
@@ -662,7 +624,7 @@ class _Rows:
     def release(self, r: np.ndarray):
         self.pid[r] = -1
         self.count[r] = 0
-        self.bound[r] = 0.0  # free slots hold bound 0 (`_select_host` reads whole rows)
+        self.bound[r] = 0.0  # free slots hold bound 0
 
 
 def _pair_chunks(m: int, big: int = PAIR_CALL):
@@ -691,26 +653,6 @@ def _level(s: _Search, q: list[_Batch], cap: int, last: bool) -> list[_Batch]:
         q = _run_pool(s, q, _Rows(rows, cap), overflow, last)
         rows = max(16, rows // 16)
     return [b for b in overflow if len(b.pid)]
-
-
-def _select_host(h: _Rows, error_ratio, max_cut: int, split_fraction: float):
-    """`_select` in numpy for the common case: the flat indices of the slots to split (sorted)
-    and `any_cand` per row, or ``(None, None)`` when a row would pass `max_cut` (then `_select`
-    and its fraction ladder decide). The same float32 comparisons as `_select`
-    (``bound > threshold`` and ``bound >= split_fraction * max``); free slots hold bound 0.
-    Cheaper than the kernel on XLA:CPU: no copy of the bounds to the device and back."""
-    bound = h.bound
-    maxb = bound.max(axis=1)
-    threshold = np.float32(error_ratio) * luminance(h.total.T.astype(np.float32))
-    any_cand = (h.count > 0) & (maxb > threshold)
-    # bound > threshold  <=>  bound >= nextafter(threshold, inf)
-    lo = np.maximum(np.float32(split_fraction) * maxb, np.nextafter(threshold, np.float32(np.inf)))
-    lo[~any_cand] = np.inf
-    idx = np.flatnonzero(bound >= lo[:, None])
-    nsel = np.bincount(idx // h.cap, minlength=h.rows)
-    if np.any(nsel > max_cut - h.count):
-        return None, None
-    return idx, any_cand
 
 
 def _admit_rows(h: _Rows, q: _Batch, head: int, free: np.ndarray) -> int:
@@ -762,61 +704,28 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
             return []
         if qi >= len(q) and rows >= 256 and n_active <= rows // 16:
             return [h.take(np.nonzero(active)[0])]  # few points left: a smaller pool is cheaper
-        # ---- select and compact ------------------------------------------------------------
+        # ---- select and compact (numba) -----------------------------------------------------
         t_sel = time.perf_counter()
-        idx, any_cand = _select_host(h, s.error_ratio, s.max_cut, s.split_fraction)
+        src, dst, pb, children, parent, vis_keep, n_diffuse, nrow, any_cand, over = select_pass(
+            h.bound, h.count, h.total, h.pid, s.point_glossy, h.node_f, h.vis_f, s.left,
+            s.right, s.rep, np.float32(s.error_ratio), np.float32(s.split_fraction), s.max_cut)
         clock.t["search"] += time.perf_counter() - t_sel
-        if idx is None:  # some row would pass max_cut: the kernel's fraction ladder decides
-            sel, any_cand = clock.jax(_select, h.bound, h.total.T.astype(np.float32), h.count,
-                                      s.error_ratio, rows=rows, cap=cap,
-                                      max_cut=s.max_cut, split_fraction=s.split_fraction)
-            idx = np.flatnonzero(np.asarray(sel))
-            any_cand = np.asarray(any_cand)
         s.passes += 1
-        pb = idx // cap
-        # rank of each pair within its row (idx is sorted, so a row's pairs are contiguous)
-        first = np.ones(len(pb), bool)
-        first[1:] = pb[1:] != pb[:-1]
-        starts = np.flatnonzero(first)
-        rank = np.arange(len(pb)) - np.repeat(starts, np.diff(np.append(starts, len(pb))))
-        ok = rank < (s.max_cut - h.count[pb])  # exact max_cut (ties beyond the fraction ladder)
-        nrow = np.bincount(pb[ok], minlength=rows)
-        over = active & (h.count + nrow > cap)
-        ok &= ~over[pb]
-        if not ok.all():
-            idx, pb, rank = idx[ok], pb[ok], rank[ok]
-            nrow = np.where(over, 0, nrow)
         done = active & ~over & (~any_cand | (h.count >= s.max_cut))
         m = len(pb)
         if m:
-            # diffuse points take the kernel without the glossy lobe (several times cheaper): the
-            # pairs are ordered diffuse first (stable, and a row's pairs share the flag, so each
-            # row's sums below keep their order) and the two kernels read contiguous runs
-            glossy = s.point_glossy[h.pid[pb]]
-            n_diffuse = m - int(np.count_nonzero(glossy))
-            if 0 < n_diffuse < m:
-                order = np.argsort(glossy, kind="stable")
-                idx, pb, rank = idx[order], pb[order], rank[order]
-            # ---- children, shadow rays (Embree), evaluation (JAX) -------------------------
-            src = idx
-            dst = pb * cap + h.count[pb] + rank
-            parent = h.node_f[src]
-            lc, rc = s.left[parent], s.right[parent]
-            same = s.rep[lc] == s.rep[parent]
-            children = np.empty((2, m), np.int32)  # (keep, new)
-            children[0] = np.where(same, lc, rc)
-            children[1] = np.where(same, rc, lc)
-            keep, new = children
-            pid = h.pid[pb]
+            # diffuse rows' pairs come first: the kernel without the glossy lobe (several times
+            # cheaper) takes them, the glossy one the rest, each on contiguous runs
             if s.unsplit is not None:  # splits of a node still in its initial-frontier slot
+                pid = h.pid[pb]
                 slot = src - pb * cap
                 k_init = s.initial.shape[1]
                 orig = slot < k_init
                 orig[orig] = s.initial[pid[orig] - s.chunk0, slot[orig]] == parent[orig]
                 np.subtract.at(s.unsplit, pid[orig], 1)
-            # the kernels evaluate the children as visible and the invisible estimates are zeroed
-            # afterwards (exactly what the kernel gives for V = 0: its estimate is linear in V)
-            vis_keep = h.vis_f[src]
+            # ---- evaluation (JAX) and shadow rays (Embree) --------------------------------
+            # the kernels evaluate the children as visible and `apply_pass` zeroes the blocked
+            # estimates (exactly what the kernel gives for V = 0: its estimate is linear in V)
             est = np.empty((2, 3, m), np.float32)  # (child, channel, pair)
             bnd = np.empty((2, m), np.float32)
             rays = s.tracer is not None
@@ -841,29 +750,14 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
             if rays:
                 vis_new = s.unoccluded(r_org, r_dir, r_len)
             elif s.use_visibility:
-                vis_new = s.visible(pid, s.rep[new])
+                vis_new = s.visible(h.pid[pb], s.rep[children[1]])
             else:
                 vis_new = np.ones(m, bool)
-            np.multiply(est[0], vis_keep, out=est[0])  # (an order of magnitude cheaper than a mask)
-            np.multiply(est[1], vis_new, out=est[1])
-            h.node_f[src] = keep
-            h.node_f[dst] = new
-            for c in range(3):  # one channel at a time: 1-D fancy indexing is the fast path
-                ec = h.est_f[c]
-                delta = est[0, c].astype(np.float64)
-                delta += est[1, c]
-                delta -= ec[src]
-                h.total[c] += np.bincount(pb, delta, minlength=rows)
-                ec[src] = est[0, c]
-                ec[dst] = est[1, c]
-            h.bound_f[src] = bnd[0]
-            h.bound_f[dst] = bnd[1]
-            h.vis_f[dst] = vis_new
-            nrow = nrow.astype(np.int32)
-            h.count += nrow
-            h.steps += 2 * nrow
-            if s.use_visibility:
-                h.rays += nrow
+            t_app = time.perf_counter()
+            apply_pass(h.node_f, h.bound_f, h.est_f, h.vis_f, h.total, h.count, h.steps, h.rays,
+                       src, dst, pb, children, est, bnd, vis_keep, np.asarray(vis_new, bool),
+                       nrow, s.use_visibility)
+            clock.t["search"] += time.perf_counter() - t_app
         # ---- release converged and overflowing points ------------------------------------
         done_rows = np.nonzero(done)[0]
         if len(done_rows):

@@ -1,0 +1,180 @@
+"""The host side of a Lightcuts pass, compiled with numba: selection and compaction of the slots to
+split, and the scatter of the children into the frontiers.
+
+The frontiers of a pool (`jaxcuts._cuts._Rows`) are ``(rows, cap)`` arrays; one pass of the
+vectorized search (`jaxcuts._cuts._run_pool`) is
+
+1. `select_pass`: per row, the threshold ``error_ratio * Y(total)`` and the slots to split
+   (bound above the threshold and at least ``split_fraction`` times the row's largest bound; the
+   fraction is raised 0.75, 0.9, 0.97, 1 where that would pass `max_cut`, and the first slots in
+   slot order are kept up to `max_cut`), the children of each split (the child holding the parent's
+   representative keeps its visibility), and where each child goes;
+2. the JAX kernel (`_cuts._apply`) and Embree, on the pairs it returned;
+3. `apply_pass`: the children's bounds, estimates (zeroed where blocked) and node ids written into
+   the frontiers, and the running totals updated.
+
+These were numpy before: some twenty whole-array fancy-indexing operations per pass, plus three
+scans of all ``rows * cap`` slots for the selection. As loops they touch each filled slot once and
+each split once: on a warm temple render (320x240, one core) the host side of the passes went from
+about half of the render to (measured in the issue notes) a small share of it. The arithmetic is
+that of the numpy code it replaces, in the same order (float32 thresholds, float64 sums per row in
+pair order), so the images are the same bit for bit.
+
+The functions are compiled on first use and cached on disk (numba's ``cache=True``); they release
+the GIL, so the search's threads run them in parallel.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_LADDER = (0.75, 0.9, 0.97, 1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, right, rep,
+                error_ratio, split_fraction, max_cut):
+    """Selection and compaction of one pass (see the module docstring).
+
+    **Arguments:** `bound` ``(rows, cap)`` float32 (free slots: 0); `count` ``(rows,)`` int32 (0:
+    free row); `total` ``(3, rows)`` float64; `pid` ``(rows,)`` the rows' points and
+    `point_glossy` ``(n,)`` per point (diffuse rows' pairs come first); `node_f`, `vis_f` the flat
+    frontier node ids and visibilities; `left`, `right`, `rep` the tree; `error_ratio`,
+    `split_fraction` float32; `max_cut` int.
+
+    **Returns:** ``(src, dst, pb, children, parent, vis_keep, n_diffuse, nrow, any_cand, over)``:
+    per pair the flat slot split and the flat slot of its second child, its row, the children
+    ``(2, m)`` int32 (the one keeping the parent's representative first), the parent and the
+    visibility of the kept child; the number of pairs of diffuse rows (they come first); per row
+    the number of splits, whether a node is over the threshold, and whether the splits would
+    overflow the capacity (those rows split nothing).
+    """
+    rows, cap = bound.shape
+    f32 = np.float32
+    l0, l1, l2 = f32(0.2126), f32(0.7152), f32(0.0722)
+    thr = np.zeros(rows, np.float32)
+    lo = np.zeros(rows, np.float32)
+    nrow = np.zeros(rows, np.int32)
+    any_cand = np.zeros(rows, np.bool_)
+    over = np.zeros(rows, np.bool_)
+    m = 0
+    m_diffuse = 0
+    for r in range(rows):
+        c = count[r]
+        if c <= 0:
+            continue
+        y = f32(total[0, r]) * l0 + f32(total[1, r]) * l1 + f32(total[2, r]) * l2
+        t = error_ratio * y
+        maxb = f32(0.0)
+        for j in range(c):
+            if bound[r, j] > maxb:
+                maxb = bound[r, j]
+        if not maxb > t:
+            continue
+        any_cand[r] = True
+        lo_r = split_fraction * maxb
+        nsel = 0
+        for j in range(c):
+            b = bound[r, j]
+            if b > t and b >= lo_r:
+                nsel += 1
+        budget = max_cut - c
+        if nsel > budget:
+            for frac in _LADDER:
+                if frac <= split_fraction:
+                    continue
+                lo_r = f32(frac) * maxb
+                nsel = 0
+                for j in range(c):
+                    b = bound[r, j]
+                    if b > t and b >= lo_r:
+                        nsel += 1
+                if nsel <= budget:
+                    break
+        take = min(nsel, max(budget, 0))
+        if c + take > cap:
+            over[r] = True
+            take = 0
+        thr[r], lo[r], nrow[r] = t, lo_r, take
+        m += take
+        if not point_glossy[pid[r]]:
+            m_diffuse += take
+    src = np.empty(m, np.int64)
+    dst = np.empty(m, np.int64)
+    pb = np.empty(m, np.int64)
+    children = np.empty((2, m), np.int32)
+    parent = np.empty(m, np.int32)
+    vis_keep = np.empty(m, np.bool_)
+    i_diffuse, i_glossy = 0, m_diffuse
+    for r in range(rows):
+        take = nrow[r]
+        if take == 0:
+            continue
+        glossy = point_glossy[pid[r]]
+        i = i_glossy if glossy else i_diffuse
+        t, lo_r, c = thr[r], lo[r], count[r]
+        k = 0
+        for j in range(c):
+            if k == take:
+                break
+            b = bound[r, j]
+            if b > t and b >= lo_r:
+                s = r * cap + j
+                p = node_f[s]
+                lc, rc = left[p], right[p]
+                src[i] = s
+                dst[i] = r * cap + c + k
+                pb[i] = r
+                if rep[lc] == rep[p]:
+                    children[0, i], children[1, i] = lc, rc
+                else:
+                    children[0, i], children[1, i] = rc, lc
+                parent[i] = p
+                vis_keep[i] = vis_f[s]
+                i += 1
+                k += 1
+        if glossy:
+            i_glossy = i
+        else:
+            i_diffuse = i
+    return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
+
+
+@numba.njit(cache=True, nogil=True)
+def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
+               est, bnd, vis_keep, vis_new, nrow, count_rays):
+    """Write the children of one pass into the frontiers (see the module docstring).
+
+    `est` ``(2, 3, m)`` and `bnd` ``(2, m)`` are the kernel's estimates (as visible) and bounds of
+    the kept and the new child; `vis_keep`, `vis_new` their visibilities. Updates `node_f`,
+    `bound_f`, `est_f` ``(3, rows * cap)``, `vis_f`, `total` ``(3, rows)`` (float64: per row, the
+    sum in pair order of ``e_keep + e_new - e_parent``, then added), `count`, `steps` (2 per
+    split) and, with `count_rays`, `rays` (1 per split) in place.
+    """
+    rows = total.shape[1]
+    acc = np.zeros((3, rows), np.float64)
+    f32 = np.float32
+    for i in range(len(src)):
+        s, d, r = src[i], dst[i], pb[i]
+        vk = f32(1.0) if vis_keep[i] else f32(0.0)
+        vn = f32(1.0) if vis_new[i] else f32(0.0)
+        for ch in range(3):
+            e0 = est[0, ch, i] * vk
+            e1 = est[1, ch, i] * vn
+            acc[ch, r] += (np.float64(e0) + np.float64(e1)) - np.float64(est_f[ch, s])
+            est_f[ch, s] = e0
+            est_f[ch, d] = e1
+        node_f[s] = children[0, i]
+        node_f[d] = children[1, i]
+        bound_f[s] = bnd[0, i]
+        bound_f[d] = bnd[1, i]
+        vis_f[d] = vis_new[i]
+    for r in range(rows):
+        for ch in range(3):
+            total[ch, r] += acc[ch, r]
+        k = nrow[r]
+        count[r] += k
+        steps[r] += 2 * k
+        if count_rays:
+            rays[r] += k
