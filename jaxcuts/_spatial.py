@@ -42,6 +42,7 @@ import dataclasses
 import math
 import time
 
+import numba
 import numpy as np
 
 # --------------------------------------------------------------------------------------------
@@ -739,44 +740,95 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
     """
     if not 0.0 < float(quorum) <= 1.0:
         raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
-    left = np.asarray(tree.left, np.int64)
-    right = np.asarray(tree.right, np.int64)
-    roots = np.asarray(tree.roots, np.int64)
-    mm = int(tree.num_nodes) + 1
     cuts = np.asarray(cuts)
     group = np.asarray(group, np.int64)
-    r, c = np.nonzero(cuts >= 0)
-    keys, kcount = np.unique(group[r] * mm + cuts[r, c].astype(np.int64), return_counts=True)
-    members = np.bincount(group, minlength=groups)
-    has = members > 0
-    # the smallest number of splitting points that makes the group split a node (>= 1)
-    need = np.maximum(1, np.ceil(float(quorum) * members - 1e-9)).astype(np.int64)
-    fg = np.repeat(np.arange(groups, dtype=np.int64), len(roots))
-    fn = np.tile(roots, groups)
-    found = [fg[~has[fg]] * mm + fn[~has[fg]]]
-    keep = has[fg]
-    fg, fn = fg[keep], fn[keep]
-    fs = members[fg]  # points of the group splitting the frontier node's parent (all, at the roots)
-    while len(fg):
-        key = fg * mm + fn
-        pos = np.minimum(np.searchsorted(keys, key), max(len(keys) - 1, 0))
-        inside = keys[pos] == key if len(keys) else np.zeros(len(key), bool)
-        split = fs - np.where(inside, kcount[pos] if len(keys) else 0, 0)
-        go = split >= need[fg]
-        found.append(key[~go])
-        g, nd, sp = fg[go], fn[go], split[go]
-        if np.any(left[nd] < 0):
-            raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
-        fg = np.concatenate([g, g])
-        fn = np.concatenate([left[nd], right[nd]])
-        fs = np.concatenate([sp, sp])
-    ckey = np.sort(np.concatenate(found))
-    kg = ckey // mm
-    counts = np.bincount(kg, minlength=groups)
-    out = np.full((groups, max(int(counts.max()) if groups else 0, 1)), -1, np.int32)
-    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    out[kg, np.arange(len(ckey)) - start[kg]] = (ckey % mm).astype(np.int32)
-    return out
+    order = np.argsort(group, kind="stable")
+    counts = np.bincount(group, minlength=groups)
+    width = max(int(counts.max()) if groups else 0, 1)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    members = np.full((groups, width), -1, np.int64)  # rows of `cuts` per group
+    members[group[order], np.arange(len(order)) - start[group[order]]] = order
+    return _meets(tree, cuts, members, quorum)
+
+
+def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float) -> np.ndarray:
+    """`meet_of_cuts` of the groups given as rows of `members` ``(groups, k)`` (row indices of
+    `cuts`, -1: none), by `_meet_rows`; rows sorted by node id, packed, -1 padded."""
+    cuts = np.ascontiguousarray(cuts, np.int32)
+    members = np.ascontiguousarray(members, np.int64)
+    out, size, bad = _meet_rows(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+                                np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts,
+                                members, float(quorum))
+    if bad:
+        raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
+    return out[:, :max(int(size.max()) if len(size) else 0, 1)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
+    """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
+    their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots
+    carries ``split = split(parent) - in(node)`` and stops at the nodes split by fewer than
+    ``ceil(quorum * m)`` of the group's `m` points; the marks are cleared again. Work per group:
+    its cuts' nodes plus the meet and its ancestors (no sort of the whole set of keys). The meet
+    of a group has at most as many nodes as its smallest cut, so rows of `cuts`'s width hold it.
+    **Returns:** ``(out (groups, w) int32 sorted rows, size (groups,), bad)``; `bad`: a leaf was
+    split (the cuts are not valid)."""
+    groups, k = members.shape
+    w = cuts.shape[1]
+    mark = np.zeros(num_nodes, np.int32)
+    out = np.full((groups, max(w, len(roots))), -1, np.int32)
+    size = np.zeros(groups, np.int64)
+    stack_node = np.empty(num_nodes + len(roots), np.int32)
+    stack_split = np.empty(num_nodes + len(roots), np.int64)
+    bad = False
+    for g in range(groups):
+        m = 0
+        for j in range(k):
+            row = members[g, j]
+            if row < 0:
+                continue
+            m += 1
+            for c in range(w):
+                nd = cuts[row, c]
+                if nd >= 0:
+                    mark[nd] += 1
+        need = max(1, int(math.ceil(quorum * m - 1e-9)))
+        top = 0
+        for i in range(len(roots) - 1, -1, -1):
+            stack_node[top] = roots[i]
+            stack_split[top] = m
+            top += 1
+        n_out = 0
+        while top > 0:
+            top -= 1
+            nd = stack_node[top]
+            sp = stack_split[top] - mark[nd]
+            if sp < need:
+                if n_out == out.shape[1]:  # more nodes than a cut: the cuts are not valid
+                    bad = True
+                    break
+                out[g, n_out] = nd
+                n_out += 1
+            elif left[nd] < 0:
+                bad = True
+            else:
+                stack_node[top] = right[nd]
+                stack_split[top] = sp
+                stack_node[top + 1] = left[nd]
+                stack_split[top + 1] = sp
+                top += 2
+        out[g, :n_out].sort()
+        size[g] = n_out
+        for j in range(k):
+            row = members[g, j]
+            if row < 0:
+                continue
+            for c in range(w):
+                nd = cuts[row, c]
+                if nd >= 0:
+                    mark[nd] = 0
+    return out, size, bad
 
 
 def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
@@ -829,26 +881,18 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     near = np.sort(near, axis=1)
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
-    g = len(uniq)
-    w = sample_cut.shape[1]
-    chunk = max(1, (1 << 24) // max(kk * w, 1))
-    parts = []
-    for a in range(0, g, chunk):
-        mem = uniq[a:a + chunk]  # (c, kk) sample slots, -1: none
-        gi, j = np.nonzero(mem >= 0)
-        parts.append(meet_of_cuts(tree, sample_cut[mem[gi, j]], gi, len(mem), quorum=quorum))
-    wide = max(p.shape[1] for p in parts)
-    rows = np.concatenate([np.pad(p, ((0, 0), (0, wide - p.shape[1])), constant_values=-1)
-                           for p in parts])
+    rows = _meets(tree, sample_cut, uniq, quorum)
     return rows, group
 
 
-def _spread_rank(rank, size, cluster, k: int) -> np.ndarray:
+def _spread_rank(rank, size, cluster, k) -> np.ndarray:
     """New ranks inside each cluster that put first `k` points evenly spread over its scan order
     (ranks ``floor(j * size / k)``, ``j < k``: the representative first), then the others in scan
-    order. ``rank``, ``size`` (of the point's cluster), ``cluster``: per point."""
+    order. ``rank``, ``size`` (of the point's cluster), ``cluster``, and `k` (an int, or the first
+    wave's size in the point's cluster): per point."""
     rank = np.asarray(rank, np.int64)
     size = np.asarray(size, np.int64)
+    k = np.minimum(np.asarray(k, np.int64), size)
     j = -((-rank * k) // size)  # ceil(rank * k / size)
     sample = (j < k) & ((j * size) // k == rank)
     # samples first (in scan order), then the rest (in scan order)
@@ -881,7 +925,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    coarsen: str | None = None, waves=None, spread: bool | None = None,
                    split_fraction: float | None = None, quorum: float | None = None,
                    local: int | None = None, threshold_scale: float | None = None,
-                   over_split: bool = True, return_cut: bool = False,
+                   sample_share: float | None = None, over_split: bool = True,
+                   return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
 
@@ -906,6 +951,13 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       (`_local_meets`; all earlier waves are samples); 0: from the meet of all of them.
     - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
       ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
+    - `sample_share` (in (0, 1], default None: every cluster's first wave is ``waves[0]``
+      points): the first wave of a cluster of ``s`` points is ``ceil(sample_share * s)`` points,
+      at least `local` (or the whole cluster) and at most ``waves[0]``; small clusters then pay
+      fewer full searches. Measured on the conference room at 640x480 (defaults otherwise):
+      0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
+      315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
+      later points start from coarser meets (294.1 steps each instead of 291.1).
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
@@ -985,6 +1037,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     if not ts >= 1.0:
         raise ValueError(f"threshold_scale: must be at least 1, got {threshold_scale!r}")
     nloc = DEFAULT_LOCAL if local is None else int(local)
+    share = DEFAULT_SAMPLE_SHARE if sample_share is None else float(sample_share)
+    if share is not None and not 0.0 < share <= 1.0:
+        raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
     if nloc < 0:
         raise ValueError(f"local: must be a non-negative integer, got {local!r}")
     if not 0.0 < q <= 1.0:
@@ -1005,11 +1060,16 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     rank[order] = np.arange(n) - first[clustering.cluster[order]]
     if coarsen in ("waves", "refine"):
         sizes = _parse_waves(waves)
+        csize = clustering.size[clustering.cluster]
+        first = sizes[0]
+        if share is not None:  # the first wave sized per cluster
+            first = np.clip(np.ceil(share * csize), min(nloc or 1, sizes[0]), sizes[0]).astype(np.int64)
         if spread and clustering.num_clusters:
-            rank = _spread_rank(rank, clustering.size[clustering.cluster], clustering.cluster,
-                                sizes[0])
+            rank = _spread_rank(rank, csize, clustering.cluster, first)
         bounds = np.cumsum((0,) + sizes)
         wave = np.searchsorted(bounds, rank, side="right") - 1
+        if share is not None:
+            wave = np.where(rank < first, 0, np.maximum(wave, 1))
     else:
         wave = np.zeros(n, np.int64)
     # initial cuts at the representatives
@@ -1121,7 +1181,7 @@ def render_spatial(ctx):
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
-    `quorum`, `local`, `threshold_scale` (see `spatial_search`), `split_fraction`,
+    `quorum`, `local`, `threshold_scale`, `sample_share` (see `spatial_search`), `split_fraction`,
     `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
     `over_split_all`, every cut node whose parent met the criterion).
 
@@ -1149,6 +1209,7 @@ def render_spatial(ctx):
                          split_fraction=opts.get("split_fraction"),
                          quorum=opts.get("quorum"), local=opts.get("local"),
                          threshold_scale=opts.get("threshold_scale"),
+                         sample_share=opts.get("sample_share"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
     cl = res.clustering
@@ -1175,3 +1236,4 @@ DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
+DEFAULT_SAMPLE_SHARE = None

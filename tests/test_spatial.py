@@ -455,3 +455,23 @@ def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
     assert float(np.mean(rel)) < 0.01
     with pytest.raises(ValueError, match="threshold_scale"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, threshold_scale=0.5)
+
+
+def test_first_wave_sized_per_cluster_with_sample_share(small_run):
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, base = small_run
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, sample_share=0.25, local=3,
+                         return_cut=True)
+    size = res.clustering.size
+    # ceil(share * size) samples per cluster, at least `local` (or the cluster), at most 16
+    want = np.minimum(np.clip(np.ceil(0.25 * size), 3, 16), size)
+    got = np.bincount(res.cluster[res.wave == 0], minlength=len(size))
+    np.testing.assert_array_equal(got, want)
+    assert np.all(res.wave[res.clustering.representative] == 0)
+    assert np.any(got < np.minimum(size, 16))  # some cluster got fewer samples than the default
+    for i in np.random.default_rng(3).choice(len(pts), size=min(60, len(pts)), replace=False):
+        assert _covers_each_light_once(tree, res.cut[i]), i
+    with pytest.raises(ValueError, match="sample_share"):
+        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, sample_share=0.0)
