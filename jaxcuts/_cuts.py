@@ -76,7 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
-from ._frontier import apply_pass, select_pass
+from ._frontier import apply_pass, scatter_initial, select_pass
 from ._lights import DIRECTIONAL, ORIENTED
 from ._radiometry import contribution
 
@@ -949,7 +949,8 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         flat = pi * kpad + pj
         node0 = fr.reshape(-1)[flat]
         npair = len(flat)
-        b0f, e0f = b0.reshape(-1), e0.reshape(3, -1)
+        bp = np.empty(npair, np.float32)  # per pair, in the kernels' order
+        ep = np.empty((3, npair), np.float32)
         rays = s.tracer is not None
         if rays:
             r_org = np.empty((npair, 3), np.float32)
@@ -973,19 +974,21 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                     _evaluate_frontier, tarr, _pad_rows(node0[a:e], size, -1),
                     _pad_rows(pi[a:e].astype(np.int32), size), cpts, cextra, s.ray_eps,
                     bound_fn=bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
-                fp = flat[a:e]
-                b0f[fp] = np.asarray(bb)[:k]
+                bp[a:e] = np.asarray(bb)[:k]
                 for c in range(3):
-                    e0f[c, fp] = np.asarray(ee[c])[:k]
+                    ep[c, a:e] = np.asarray(ee[c])[:k]
                 if rays:
                     r_org[a:e] = np.asarray(ray[0])[:k]
                     r_dir[a:e] = np.asarray(ray[1])[:k]
                     r_len[a:e] = np.asarray(ray[2])[:k]
-        v0 = np.ones(fr.shape, bool)
-        if use_visibility and npair:
-            vis = s.unoccluded(r_org, r_dir, r_len) if rays else s.visible(pid[pi], rep[node0])
-            v0.reshape(-1)[flat] = vis
-            e0f[:, flat[~vis]] = 0.0
+        v0 = np.zeros(fr.shape, bool)
+        if not use_visibility:
+            vis = np.ones(npair, bool)
+        elif rays:
+            vis = s.unoccluded(r_org, r_dir, r_len)
+        else:
+            vis = np.asarray(s.visible(pid[pi], rep[node0]), bool)
+        scatter_initial(b0.reshape(-1), e0.reshape(3, -1), v0.reshape(-1), flat, bp, ep, vis)
         q = [_Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)]
         # ---- the capacity levels ---------------------------------------------------------
         for li, cap in enumerate(caps):

@@ -178,3 +178,18 @@ def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, ds
         steps[r] += 2 * k
         if count_rays:
             rays[r] += k
+
+
+@numba.njit(cache=True, nogil=True)
+def scatter_initial(bound_f, est_f, vis_f, flat, bnd, est, vis):
+    """Write evaluated initial-frontier pairs into the flat frontier arrays: ``bound_f[flat] =
+    bnd``, ``est_f[:, flat] = est * vis`` (blocked estimates are 0), ``vis_f[flat] = vis``;
+    `est` ``(3, m)`` as visible."""
+    f32 = np.float32
+    for i in range(len(flat)):
+        s = flat[i]
+        v = f32(1.0) if vis[i] else f32(0.0)
+        bound_f[s] = bnd[i]
+        for ch in range(3):
+            est_f[ch, s] = est[ch, i] * v
+        vis_f[s] = vis[i]
