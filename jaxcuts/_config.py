@@ -33,3 +33,15 @@ def enable_compilation_cache() -> Path | None:
         return None
     _enabled = True
     return path
+
+
+def njit(fn):
+    """``numba.njit(cache=True, nogil=True)`` with the compiled code cached under
+    `cache_dir()/numba` (unless ``$NUMBA_CACHE_DIR`` says otherwise), next to JAX's: the host-side
+    loops of the search (`jaxcuts._frontier`, the meets of `jaxcuts._spatial`) compile once per
+    machine, in a second or two each, and release the GIL for the search's threads."""
+    import numba
+
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        numba.config.CACHE_DIR = str(cache_dir() / "numba")
+    return numba.njit(cache=True, nogil=True)(fn)

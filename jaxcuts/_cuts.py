@@ -76,7 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
-from ._frontier import apply_pass, scatter_initial, select_pass
+from ._frontier import apply_pass, initial_pairs, scatter_initial, select_pass
 from ._lights import DIRECTIONAL, ORIENTED
 from ._radiometry import contribution
 
@@ -927,17 +927,14 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         pid = np.arange(c0, c1)
         nc = len(pid)
         # ---- the initial frontier, evaluated at every point ------------------------------
-        fr = np.full((nc, kpad), -1, np.int32)
-        fr[:, :k0] = np.broadcast_to(roots[None, :], (nc, k0)) if frontier_all is None \
+        # filled slots first (the search keeps frontiers dense), and the flat pairs of filled
+        # slots, diffuse points' first: contiguous runs for the two kernels
+        raw = np.broadcast_to(roots[None, :], (nc, k0)) if frontier_all is None \
             else frontier_all[c0:c1]
-        # filled slots first (the search keeps frontiers dense)
-        order = np.argsort(fr < 0, axis=1, kind="stable")
-        fr = np.take_along_axis(fr, order, axis=1)
-        present = fr >= 0
-        cnt0 = present.sum(1).astype(np.int32)
+        fr, cnt0, pi, flat, node0, n_diffuse = initial_pairs(
+            np.ascontiguousarray(raw, np.int32), kpad, s.point_glossy[c0:c1])
         if np.any(cnt0 == 0):
             raise ValueError("initial_frontier: a point has an empty frontier")
-        pi, pj = np.nonzero(present)
         rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
         if s.unsplit is not None:
             s.unsplit[c0:c1] = cnt0
@@ -946,8 +943,6 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         # the kernels also build the shadow rays, and blocked estimates are zeroed afterwards
         b0 = np.zeros((nc, kpad), np.float32)
         e0 = np.zeros((3, nc, kpad), np.float32)
-        flat = pi * kpad + pj
-        node0 = fr.reshape(-1)[flat]
         npair = len(flat)
         bp = np.empty(npair, np.float32)  # per pair, in the kernels' order
         ep = np.empty((3, npair), np.float32)
@@ -961,12 +956,6 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         cpts[:, :nc] = s.point[c0:c1].T
         cpts = jnp.asarray(cpts)
         cextra = jnp.asarray(_pad_rows(extra[c0:c1], prows))
-        # diffuse pairs first, then glossy ones: contiguous runs for the two kernels
-        glossy = s.point_glossy[pid[pi]]
-        n_diffuse = npair - int(glossy.sum())
-        if 0 < n_diffuse < npair:
-            order = np.argsort(glossy, kind="stable")
-            node0, pi, flat = node0[order], pi[order], flat[order]
         for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
             for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
                 a, e, k = a + lo, e + lo, e - a

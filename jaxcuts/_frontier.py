@@ -20,19 +20,20 @@ about half of the render to (measured in the issue notes) a small share of it. T
 that of the numpy code it replaces, in the same order (float32 thresholds, float64 sums per row in
 pair order), so the images are the same bit for bit.
 
-The functions are compiled on first use and cached on disk (numba's ``cache=True``); they release
+The functions are compiled on first use and cached on disk (`jaxcuts._config.njit`); they release
 the GIL, so the search's threads run them in parallel.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from ._config import njit
 
 _LADDER = (0.75, 0.9, 0.97, 1.0)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit
 def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, right, rep,
                 error_ratio, split_fraction, max_cut):
     """Selection and compaction of one pass (see the module docstring).
@@ -141,7 +142,7 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
     return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
 
 
-@numba.njit(cache=True, nogil=True)
+@njit
 def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
                est, bnd, vis_keep, vis_new, nrow, count_rays):
     """Write the children of one pass into the frontiers (see the module docstring).
@@ -180,7 +181,7 @@ def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, ds
             rays[r] += k
 
 
-@numba.njit(cache=True, nogil=True)
+@njit
 def scatter_initial(bound_f, est_f, vis_f, flat, bnd, est, vis):
     """Write evaluated initial-frontier pairs into the flat frontier arrays: ``bound_f[flat] =
     bnd``, ``est_f[:, flat] = est * vis`` (blocked estimates are 0), ``vis_f[flat] = vis``;
@@ -193,3 +194,46 @@ def scatter_initial(bound_f, est_f, vis_f, flat, bnd, est, vis):
         for ch in range(3):
             est_f[ch, s] = est[ch, i] * v
         vis_f[s] = vis[i]
+
+
+@njit
+def initial_pairs(frontier, kpad, glossy):
+    """The initial frontiers of a chunk of points as dense rows and flat (point, node) pairs.
+
+    **Arguments:** `frontier` ``(n, k)`` int32 node ids, -1 padded anywhere; `kpad` >= k, the
+    row width of the result; `glossy` ``(n,)`` per point. **Returns:** ``(fr, count, prow, flat,
+    node, n_diffuse)``: `fr` ``(n, kpad)`` with each row's nodes first (in their order), their
+    `count`; per filled slot its row, flat slot index ``row * kpad + slot`` and node, the pairs of
+    diffuse points first (each point's in slot order), and how many those are.
+    """
+    n, k = frontier.shape
+    fr = np.full((n, kpad), -1, np.int32)
+    count = np.zeros(n, np.int32)
+    n_diffuse = 0
+    for i in range(n):
+        c = 0
+        for j in range(k):
+            nd = frontier[i, j]
+            if nd >= 0:
+                fr[i, c] = nd
+                c += 1
+        count[i] = c
+        if not glossy[i]:
+            n_diffuse += c
+    m = int(count.sum())
+    prow = np.empty(m, np.int32)
+    flat = np.empty(m, np.int64)
+    node = np.empty(m, np.int32)
+    a, b = 0, n_diffuse
+    for i in range(n):
+        p = b if glossy[i] else a
+        for j in range(count[i]):
+            prow[p] = i
+            flat[p] = i * kpad + j
+            node[p] = fr[i, j]
+            p += 1
+        if glossy[i]:
+            b = p
+        else:
+            a = p
+    return fr, count, prow, flat, node, n_diffuse

@@ -42,8 +42,9 @@ import dataclasses
 import math
 import time
 
-import numba
 import numpy as np
+
+from ._config import njit
 
 # --------------------------------------------------------------------------------------------
 # 1. The grid
@@ -764,7 +765,7 @@ def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float) -> np.nda
     return out[:, :max(int(size.max()) if len(size) else 0, 1)]
 
 
-@numba.njit(cache=True, nogil=True)
+@njit
 def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
     """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
     their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots

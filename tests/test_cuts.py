@@ -314,3 +314,30 @@ def test_kernel_built_rays_match_the_tracer(scene):
     assert np.median(rel) <= 1e-5 and np.mean(rel) <= 1e-3
     same = plain.cut_size == fast.cut_size
     np.testing.assert_array_equal(plain.cut_visible[same], fast.cut_visible[same])
+
+
+def test_host_loops_are_compiled_into_the_jaxcuts_cache(tmp_path):
+    """The numba loops of a pass cache their machine code under ``$JAXCUTS_CACHE/numba`` (next to
+    JAX's): a fresh cache directory gives a cold compile, and the README's cold timings mean it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from jaxcuts._frontier import select_pass\n"
+        "b = np.array([[0.5, 0.1, 0.0, 0.0]], np.float32)\n"
+        "out = select_pass(b, np.array([2], np.int32), np.ones((3, 1)), np.array([0]),\n"
+        "                  np.zeros(1, bool), np.array([0, 1, -1, -1], np.int32),\n"
+        "                  np.ones(4, bool), np.array([1, -1], np.int32), np.array([0, -1], np.int32),\n"
+        "                  np.array([0, 0], np.int32), np.float32(0.02), np.float32(0.5), 1000)\n"
+        "print(out[0].tolist(), out[1].tolist())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["JAXCUTS_CACHE"] = str(tmp_path)
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    # slot 0 (bound 0.5 > 0.02 * Y(1, 1, 1)) is split; its second child goes to slot 2
+    assert run.stdout.split() == ["[0]", "[2]"]
+    cached = [p.name for p in (tmp_path / "numba").rglob("*") if p.is_file()]
+    assert any(name.endswith(".nbi") for name in cached), cached
