@@ -45,9 +45,9 @@ kernels return the children's values and rays. The host side of a pass is two co
 pass and about half of a warm render.
 
 *Memory*: a pool holds ``B * C = 2^20`` frontier slots (`POOL_SLOTS`), 21 bytes each (about 22 MB),
-whatever the capacity (``B = 16384`` points at ``C = 64``, ``1024`` at ``C = 1024``); shading points are processed in chunks of ``2^22 / k``
-points (`k`: width of the initial frontier, padded to a power of two) so that the initial frontiers
-stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
+whatever the capacity (``B = 16384`` points at ``C = 64``, ``1024`` at ``C = 1024``); shading
+points are processed in chunks of ``2^22 / k`` points (`k`: width of the initial frontier, padded
+to a power of two) so that the initial frontiers stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
 
 *Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
 of their filled slots only (`_evaluate_frontier`, the passes' column kernel, which also builds
@@ -509,7 +509,6 @@ class _Batch:
     rays: np.ndarray
 
 
-
 class _Search:
     """The state shared by the levels of one `search` call: inputs, device pool, outputs, clock."""
 
@@ -714,8 +713,6 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
         done = active & ~over & (~any_cand | (h.count >= s.max_cut))
         m = len(pb)
         if m:
-            # diffuse rows' pairs come first: the kernel without the glossy lobe (several times
-            # cheaper) takes them, the glossy one the rest, each on contiguous runs
             if s.unsplit is not None:  # splits of a node still in its initial-frontier slot
                 pid = h.pid[pb]
                 slot = src - pb * cap
@@ -733,6 +730,8 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
                 r_org = np.empty((m, 3), np.float32)
                 r_dir = np.empty((m, 3), np.float32)
                 r_len = np.empty(m, np.float32)
+            # diffuse rows' pairs come first: the kernel without the glossy lobe (several times
+            # cheaper) takes them, the glossy one the rest, each on contiguous runs
             for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, m)):
                 for a, e, size in _pair_chunks(hi - lo):
                     a, e, k = a + lo, e + lo, e - a

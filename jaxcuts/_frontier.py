@@ -14,11 +14,11 @@ vectorized search (`jaxcuts._cuts._run_pool`) is
    the frontiers, and the running totals updated.
 
 These were numpy before: some twenty whole-array fancy-indexing operations per pass, plus three
-scans of all ``rows * cap`` slots for the selection. As loops they touch each filled slot once and
-each split once: on a warm temple render (320x240, one core) the host side of the passes went from
-about half of the render to (measured in the issue notes) a small share of it. The arithmetic is
-that of the numpy code it replaces, in the same order (float32 thresholds, float64 sums per row in
-pair order), so the images are the same bit for bit.
+scans of all ``rows * cap`` slots for the selection. As loops they read each filled slot a few
+times and write each split once: a warm temple render (320x240, one core) went from 14.5-15.4 s
+to 7.6-8.0 s, the time outside the kernels, Embree and the selection from 6.5 s to 0.9 s. The
+arithmetic is that of the numpy code it replaces, in the same order (float32 thresholds, float64
+sums per row in pair order), so the images are the same bit for bit.
 
 The functions are compiled on first use and cached on disk (`jaxcuts._config.njit`); they release
 the GIL, so the search's threads run them in parallel.

@@ -728,12 +728,14 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
     that the point did not need costs 2 where 1 would have done, and leaves two over-split nodes;
     so ``q = 1/2`` minimises the steps and ``q -> 1`` the over-split.
 
-    *Algorithm* (top-down, vectorized over groups): start from the roots, where every point of
-    the group splits unless the root is in its cut. The points that split a node's parent either
-    hold the node in their cut or split it too (their cut covers the parent's lights below it),
-    so ``split(node) = split(parent) - in(node)``, ``in``: the points whose cut holds the node
-    (a `searchsorted` in the sorted, counted ``(group, node)`` keys of all the cuts). A node with
-    ``split >= ceil(q m)`` is replaced by its children; the others are the result.
+    *Algorithm* (top-down, one group at a time in `_meet_rows`, numba): start from the roots,
+    where every point of the group splits unless the root is in its cut. The points that split a
+    node's parent either hold the node in their cut or split it too (their cut covers the parent's
+    lights below it), so ``split(node) = split(parent) - in(node)``, ``in``: the points whose cut
+    holds the node (counts marked in a per-node array by the group's cuts, cleared afterwards). A
+    node with ``split >= ceil(q m)`` is replaced by its children; the others are the result. (The
+    previous numpy version sorted every (group, node) key of all the groups' cuts: 4-5 s of a
+    15 s temple spatial render at 320x240; this loop takes a tenth of that.)
 
     **Arguments:** `cuts` `(m, w)` node ids padded with -1 (valid cuts, one per point, no node twice
     in a row); `group` `(m,)` int in ``[0, groups)``; `quorum`. **Returns:** `(groups, w')` int32
