@@ -875,17 +875,44 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     if np.any(uc[np.minimum(row, len(uc) - 1)] != lc):
         raise ValueError("_local_meets: a later point's cluster has no sample")
     cand = table[row]  # (m, width) sample slots
-    d2 = ((pos[later][:, None, :] - pos[samples[np.maximum(cand, 0)]]) ** 2).sum(-1)
-    d2 = np.where(cand >= 0, d2, np.inf)
     kk = min(int(k), width)
-    order = np.argsort(d2, axis=1, kind="stable")[:, :kk]
-    near = np.where(np.take_along_axis(d2, order, axis=1) < np.inf,
-                    np.take_along_axis(cand, order, axis=1), -1)
-    near = np.sort(near, axis=1)
+    near = _nearest_slots(pos[later], pos[samples], cand, kk)
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
     rows = _meets(tree, sample_cut, uniq, quorum)
     return rows, group
+
+
+@njit
+def _nearest_slots(pos, sample_pos, cand, kk):
+    """Per row of `cand` ``(m, width)`` (sample slots, -1: none), the `kk` slots whose samples
+    (`sample_pos` by slot) are nearest to `pos` ``(m, 3)`` -- squared distances in float64 summed
+    x, y, z in that order, ties to the earlier slot -- sorted ascending, -1 where a row has fewer
+    than `kk` candidates (what a stable argsort of the distances, then a sort, gives)."""
+    m, width = cand.shape
+    out = np.full((m, kk), -1, np.int64)
+    d2 = np.empty(width, np.float64)
+    taken = np.zeros(width, np.bool_)
+    for i in range(m):
+        for j in range(width):
+            c = cand[i, j]
+            taken[j] = False
+            if c < 0:
+                d2[j] = np.inf
+            else:
+                dx = pos[i, 0] - sample_pos[c, 0]
+                dy = pos[i, 1] - sample_pos[c, 1]
+                dz = pos[i, 2] - sample_pos[c, 2]
+                d2[j] = dx * dx + dy * dy + dz * dz
+        for t in range(kk):
+            best = -1
+            for j in range(width):
+                if not taken[j] and (best < 0 or d2[j] < d2[best]):
+                    best = j
+            taken[best] = True
+            out[i, t] = cand[i, best] if d2[best] < np.inf else -1
+        out[i].sort()
+    return out
 
 
 def _spread_rank(rank, size, cluster, k) -> np.ndarray:
@@ -1132,7 +1159,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                 where[idx] = np.arange(len(idx))
                 for ids, c in parts:
                     wave_cut[where[ids], :c.shape[1]] = c
-                if nloc:
+                if nloc and len(samples) == 0:  # the first wave: its cuts as they are
+                    sample_cut, samples = wave_cut, idx
+                elif nloc:
                     wd = max(sample_cut.shape[1], wave_cut.shape[1])
                     sample_cut = np.concatenate([
                         np.pad(sample_cut, ((0, 0), (0, wd - sample_cut.shape[1])), constant_values=-1),
