@@ -47,7 +47,8 @@ pass and about half of a warm render.
 *Memory*: a pool holds ``B * C = 2^20`` frontier slots (`POOL_SLOTS`), 21 bytes each (about 22 MB),
 whatever the capacity (``B = 16384`` points at ``C = 64``, ``1024`` at ``C = 1024``); shading
 points are processed in chunks of ``2^22 / k`` points (`k`: width of the initial frontier, padded
-to a power of two) so that the initial frontiers stay under about 90 MB. Peak memory of a search is therefore about 150 MB at any image size.
+to a power of two) so that the initial frontiers stay under about 90 MB. Peak memory of a search
+is therefore about 150 MB at any image size.
 
 *Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
 of their filled slots only (`_evaluate_frontier`, the passes' column kernel, which also builds
@@ -107,14 +108,6 @@ def _bucket16(n: int, lo: int, hi: int) -> int:
 
 def _pow2_floor(n: int) -> int:
     return 1 << (max(1, int(n)).bit_length() - 1)
-
-
-def _bucket4(n: int, lo: int, hi: int) -> int:
-    """Smallest ``lo * 4^j >= n``, capped at `hi`."""
-    b = lo
-    while b < n and b < hi:
-        b *= 4
-    return min(b, hi)
 
 
 class TreeArrays(NamedTuple):
@@ -529,7 +522,6 @@ class _Search:
         self.bound_fn = bound_fn
         # Static specialisations of the kernels (exact: the dropped terms are zero).
         self.point_glossy = np.any(pts[4] > 0, axis=1)
-        self.glossy = bool(self.point_glossy.any())
         self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
         self.use_visibility = bool(use_visibility)
         self.return_cut = return_cut
@@ -960,7 +952,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                 a, e, k = a + lo, e + lo, e - a
                 bb, ee, ray = clock.jax(
                     _evaluate_frontier, tarr, _pad_rows(node0[a:e], size, -1),
-                    _pad_rows(pi[a:e].astype(np.int32), size), cpts, cextra, s.ray_eps,
+                    _pad_rows(pi[a:e], size), cpts, cextra, s.ray_eps,
                     bound_fn=bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
                 bp[a:e] = np.asarray(bb)[:k]
                 for c in range(3):

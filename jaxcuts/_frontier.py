@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._config import njit
+from ._radiometry import LUMA
 
 _LADDER = (0.75, 0.9, 0.97, 1.0)
 
@@ -53,7 +54,7 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
     """
     rows, cap = bound.shape
     f32 = np.float32
-    l0, l1, l2 = f32(0.2126), f32(0.7152), f32(0.0722)
+    l0, l1, l2 = f32(LUMA[0]), f32(LUMA[1]), f32(LUMA[2])
     thr = np.zeros(rows, np.float32)
     lo = np.zeros(rows, np.float32)
     nrow = np.zeros(rows, np.int32)
