@@ -743,15 +743,19 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
     """
     if not 0.0 < float(quorum) <= 1.0:
         raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
-    cuts = np.asarray(cuts)
+    return _meets(tree, np.asarray(cuts), _group_rows(group, groups), quorum)
+
+
+def _group_rows(group, groups: int) -> np.ndarray:
+    """The indices of the items of each group, in their order: ``(groups, largest group)`` int64
+    rows, -1 padded (at least one column)."""
     group = np.asarray(group, np.int64)
     order = np.argsort(group, kind="stable")
     counts = np.bincount(group, minlength=groups)
-    width = max(int(counts.max()) if groups else 0, 1)
     start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    members = np.full((groups, width), -1, np.int64)  # rows of `cuts` per group
-    members[group[order], np.arange(len(order)) - start[group[order]]] = order
-    return _meets(tree, cuts, members, quorum)
+    rows = np.full((groups, max(int(counts.max()) if groups else 0, 1)), -1, np.int64)
+    rows[group[order], np.arange(len(order)) - start[group[order]]] = order
+    return rows
 
 
 def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float) -> np.ndarray:
@@ -862,20 +866,14 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     cluster with fewer than `k` samples uses all of them. No node is evaluated.
     """
     pos = np.asarray(position, np.float64)
-    scl = np.asarray(cluster, np.int64)[samples]
-    order = np.argsort(scl, kind="stable")
-    samples, scl, sample_cut = samples[order], scl[order], sample_cut[order]
-    uc, start, cnt = np.unique(scl, return_index=True, return_counts=True)
-    width = int(cnt.max())
-    table = np.full((len(uc), width), -1, np.int64)  # sample slots per cluster
-    table[np.repeat(np.arange(len(uc)), cnt), np.arange(len(scl)) - np.repeat(start, cnt)] = \
-        np.arange(len(scl))
+    uc, scl = np.unique(np.asarray(cluster, np.int64)[samples], return_inverse=True)
+    table = _group_rows(scl, len(uc))  # sample slots (rows of `sample_cut`) per cluster
     lc = np.asarray(cluster, np.int64)[later]
     row = np.searchsorted(uc, lc)
     if np.any(uc[np.minimum(row, len(uc) - 1)] != lc):
         raise ValueError("_local_meets: a later point's cluster has no sample")
     cand = table[row]  # (m, width) sample slots
-    kk = min(int(k), width)
+    kk = min(int(k), table.shape[1])
     near = _nearest_slots(pos[later], pos[samples], cand, kk)
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
