@@ -422,6 +422,8 @@ class CutResult:
     - `cut_visible` (n, w) bool (``return_cut=True``): the visibility of each cut node's
       representative at the point, as the search traced it (True where `use_visibility` is False;
       False in the padding), else None.
+    - `cut_bound` (n, w) float32 (``return_cut=True``): each cut node's error bound at the point
+      (luminance, the search's `bound_fn`; 0 in the padding), else None.
     - `unsplit` (n,) int32 (``count_unsplit=True``): how many nodes of the point's initial frontier
       are still in its final cut (never split; the roots when no frontier was given), else None.
     - `stats`: ``time_search_s`` (JAX kernels: selection, evaluation of bounds and estimates),
@@ -441,6 +443,7 @@ class CutResult:
     stats: dict
     cut_visible: np.ndarray | None = None
     unsplit: np.ndarray | None = None
+    cut_bound: np.ndarray | None = None
 
 
 class _Clock:
@@ -533,7 +536,7 @@ class _Search:
         self.steps = np.zeros(n, np.int32)
         self.rays = np.zeros(n, np.int32)
         self.error_bound = np.zeros(n, np.float32)
-        self.cut_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.cut_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.unsplit: np.ndarray | None = None  # (n,) when counting (see `search`)
         self.initial: np.ndarray | None = None  # (chunk, kpad) initial frontiers, slot order
         self.chunk0 = 0  # first point of the chunk `initial` belongs to
@@ -607,7 +610,8 @@ class _Rows:
         s.steps[p] = self.steps[r]
         s.rays[p] = self.rays[r]
         if s.return_cut:  # one block per call, assembled in `search` (no per-point loop)
-            s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1), self.vis[r, :w] & valid))
+            s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1), self.vis[r, :w] & valid,
+                                np.where(valid, self.bound[r, :w], 0)))
         if s.bar is not None:
             s.bar.update(len(r))
         s.clock.t["shading"] += time.perf_counter() - t0
@@ -821,13 +825,13 @@ class _PointRows(NamedTuple):
 def _merge_results(results: list[CutResult], wall: float) -> CutResult:
     """Concatenate the parts of a threaded search (in point order)."""
     cat = lambda name: np.concatenate([getattr(r, name) for r in results])  # noqa: E731
-    cut = cut_visible = None
+    cut = cut_visible = cut_bound = None
     if results[0].cut is not None:
         width = max(r.cut.shape[1] for r in results)
-        cut = np.concatenate([np.pad(r.cut, ((0, 0), (0, width - r.cut.shape[1])), constant_values=-1)
-                              for r in results])
-        cut_visible = np.concatenate([np.pad(r.cut_visible, ((0, 0), (0, width - r.cut_visible.shape[1])))
-                                      for r in results])
+        widen = lambda a, v=0: np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=v)  # noqa: E731
+        cut = np.concatenate([widen(r.cut, -1) for r in results])
+        cut_visible = np.concatenate([widen(r.cut_visible) for r in results])
+        cut_bound = np.concatenate([widen(r.cut_bound) for r in results])
     unsplit = cat("unsplit") if results[0].unsplit is not None else None
     busy = sum(r.stats["time_cuts_total_s"] for r in results)
     share = wall / busy if busy > 0 else 0.0
@@ -838,7 +842,8 @@ def _merge_results(results: list[CutResult], wall: float) -> CutResult:
                  points=int(sum(r.stats["points"] for r in results)),
                  capacities=results[0].stats["capacities"], threads=len(results))
     return CutResult(cat("radiance"), cat("cut_size"), cat("search_steps"), cat("shadow_rays"),
-                     cat("error_bound"), cut, stats, cut_visible=cut_visible, unsplit=unsplit)
+                     cat("error_bound"), cut, stats, cut_visible=cut_visible, unsplit=unsplit,
+                     cut_bound=cut_bound)
 
 
 def search_points(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
@@ -979,14 +984,16 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
-    cut = cut_visible = None
+    cut = cut_visible = cut_bound = None
     if return_cut:
         width = int(s.cut_size.max()) if npts else 0
         cut = np.full((npts, max(width, 1)), -1, np.int32)
         cut_visible = np.zeros((npts, max(width, 1)), bool)
-        for p, nodes, vis in s.cut_parts:
+        cut_bound = np.zeros((npts, max(width, 1)), np.float32)
+        for p, nodes, vis, bnd in s.cut_parts:
             cut[p, :nodes.shape[1]] = nodes
             cut_visible[p, :vis.shape[1]] = vis
+            cut_bound[p, :bnd.shape[1]] = bnd
         s.cut_parts.clear()
     clock.t["shading"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start
@@ -997,7 +1004,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                  passes=int(s.passes), shadow_rays=int(s.rays.sum()), points=int(npts),
                  capacities=",".join(map(str, caps)))
     return CutResult(s.radiance, s.cut_size, s.steps, s.rays, s.error_bound, cut, stats,
-                     cut_visible=cut_visible, unsplit=s.unsplit)
+                     cut_visible=cut_visible, unsplit=s.unsplit, cut_bound=cut_bound)
 
 
 # --------------------------------------------------------------------------------------------

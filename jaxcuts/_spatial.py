@@ -591,6 +591,8 @@ class SpatialResult:
     - `cut` (n, w): the final cuts, padded with -1 (``return_cut=True``), else None;
     - `start_size` (n,): the size of the cut each point started from (its cluster's cut of its
       wave, or with ``local`` its own local meet);
+    - `prune_steps` (n,): the parents a sample evaluated for its needed cut (``prune=True``;
+      included in `search_steps`, 0 elsewhere);
     - `stats`: scalars (see `spatial_search`).
     """
 
@@ -610,6 +612,7 @@ class SpatialResult:
     cut: np.ndarray | None = None
     over_split_all: np.ndarray | None = None
     start_size: np.ndarray | None = None
+    prune_steps: np.ndarray | None = None
 
 
 _TIME_KEYS = ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")
@@ -667,7 +670,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
                                                               res.radiance, error_ratio)
                 acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
             if return_cut:
-                cut_parts.append((idx[sel], res.cut))
+                cut_parts.append((idx[sel], res.cut, res.cut_bound))
     return out, cut_parts
 
 
@@ -838,6 +841,149 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
     return out, size, bad
 
 
+def _needed_cuts(tree, lights, points, materials, cut: np.ndarray, cut_bound: np.ndarray,
+                 radiance: np.ndarray, error_ratio: float, start: np.ndarray | None = None,
+                 levels: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The cuts the points needed: in each final cut `cut` ``(n, w)``, every pair of sibling nodes
+    whose parent already meets the point's criterion, ``E_parent(x) <= error_ratio * Y(final
+    estimate)``, is merged into the parent, level by level (a merged parent and its sibling make
+    a new pair) up to `levels` times (``prune=True`` of `spatial_search`).
+
+    A sample's final cut keeps the nodes of the cut it started from that it did not need (the
+    over-split nodes, which it cannot merge back); a meet made of such cuts passes them on to every
+    later point. A parent is evaluated at the point (ordinary bound) only where its children's
+    bounds (`cut_bound`, the search's, at the point; then the evaluated parents') sum to at most
+    the threshold: the bound of a box is at least the bounds of the boxes inside it summed (the
+    intensities add; `G_upper` and `M_upper` grow with the box), so the other pairs cannot merge
+    (on the conference room at 320x240, 67 of 1.04M sibling pairs of Lightcuts' cuts had a parent
+    bound below that sum, at worst 0.80 of it; the filter left 48.4 of their 94.9 pairs a point
+    and lost no merge). Few candidates merge: for the samples of the conference room at 320x240,
+    40k of the 1.45M parents of the first level. A pair rejected at one level is not tried again.
+
+    **Counting.** A parent strictly above the point's start cut `start` (``(n, ws)``) is a new
+    node evaluation. A parent in or below it was evaluated by the point's own search when it
+    split it (the vectorized search splits a few such nodes that the final estimate no longer
+    needs); its bound is recomputed here instead of kept from the search, and not counted again.
+    Without `start` every parent counts. **Returns:** ``(rows, evaluations)``: the merged cuts
+    (packed, -1 padded) and the number of new node evaluations per point `(n,)` int32.
+    """
+    from ._radiometry import LUMA
+
+    thr = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
+    parent = np.asarray(tree.parent, np.int64)
+    rows = np.ascontiguousarray(cut, np.int32)
+    bound = np.ascontiguousarray(cut_bound, np.float32)
+    fresh = rows >= 0
+    evals = np.zeros(len(rows), np.int32)
+    start = None if start is None else np.ascontiguousarray(start, np.int32)
+    for _ in range(levels):
+        cand = _pair_candidates(parent, rows, bound, fresh, thr, int(tree.num_nodes))
+        if not np.any(cand >= 0):
+            break
+        new = cand >= 0
+        if start is not None:  # parents the point's own search evaluated are not counted again
+            new &= ~_searched(parent, cand, start, int(tree.num_nodes))
+        evals += new.sum(1).astype(np.int32)
+        pb = node_bounds_at(tree, lights, points, materials, cand)
+        merge = np.where((cand >= 0) & (pb <= thr[:, None]), cand, -1).astype(np.int32)
+        if not np.any(merge >= 0):
+            break
+        rows, bound, fresh = _merge_pairs(parent, rows, bound, merge, pb, int(tree.num_nodes))
+    return rows, evals
+
+
+@njit
+def _searched(parent, nodes, start, num_nodes):
+    """``(n, k)`` bool: which `nodes` of each row lie in or below the same row of `start` (the
+    cut the point's search started from: it evaluated them)."""
+    n, k = nodes.shape
+    mark = np.zeros(num_nodes, np.bool_)
+    out = np.zeros((n, k), np.bool_)
+    for i in range(n):
+        for j in range(start.shape[1]):
+            if start[i, j] >= 0:
+                mark[start[i, j]] = True
+        for j in range(k):
+            c = nodes[i, j]
+            while c >= 0 and not mark[c]:
+                c = parent[c]
+            out[i, j] = c >= 0
+        for j in range(start.shape[1]):
+            if start[i, j] >= 0:
+                mark[start[i, j]] = False
+    return out
+
+
+@njit
+def _pair_candidates(parent, cut, bound, fresh, thr, num_nodes):
+    """Per row of `cut`, the parents both of whose children are in it, one of them `fresh` (a
+    pair not tried before), with bounds summing to at most ``thr[row]`` (in slot order of the
+    second child; -1 padded, trimmed to the widest row)."""
+    n, w = cut.shape
+    first = np.full(num_nodes, -1, np.int64)  # slot of a parent's first child seen in the row
+    out = np.full((n, max(w // 2, 1)), -1, np.int32)
+    most = 0
+    for i in range(n):
+        k = 0
+        for j in range(w):
+            c = cut[i, j]
+            if c < 0 or parent[c] < 0:
+                continue
+            p = parent[c]
+            f = first[p]
+            if f < 0:
+                first[p] = j
+            elif (fresh[i, f] or fresh[i, j]) and bound[i, f] + bound[i, j] <= thr[i]:
+                out[i, k] = p
+                k += 1
+        most = max(most, k)
+        for j in range(w):
+            c = cut[i, j]
+            if c >= 0 and parent[c] >= 0:
+                first[parent[c]] = -1
+    return out[:, :max(most, 1)]
+
+
+@njit
+def _merge_pairs(parent, cut, bound, merge, merge_bound, num_nodes):
+    """`cut` (with its nodes' `bound`) where the two children of every parent in ``merge[row]``
+    are replaced by the parent (at the first child's place, with its bound from `merge_bound`),
+    packed to the left, -1 padded, trimmed to the widest row. **Returns:** ``(cut, bound,
+    fresh)``, `fresh` marking the merged parents."""
+    n, w = cut.shape
+    slot = np.full(num_nodes, -1, np.int64)  # parent to merge: its column in `merge`
+    out = np.full((n, w), -1, np.int32)
+    out_b = np.zeros((n, w), np.float32)
+    fresh = np.zeros((n, w), np.bool_)
+    most = 0
+    for i in range(n):
+        for j in range(merge.shape[1]):
+            if merge[i, j] >= 0:
+                slot[merge[i, j]] = j
+        k = 0
+        for j in range(w):
+            c = cut[i, j]
+            if c < 0:
+                continue
+            p = parent[c]
+            if p >= 0 and slot[p] >= 0:
+                out[i, k] = p
+                out_b[i, k] = merge_bound[i, slot[p]]
+                fresh[i, k] = True
+                k += 1
+                slot[p] = -2  # written: its other child is dropped
+            elif p < 0 or slot[p] == -1:
+                out[i, k] = c
+                out_b[i, k] = bound[i, j]
+                k += 1
+        most = max(most, k)
+        for j in range(merge.shape[1]):
+            if merge[i, j] >= 0:
+                slot[merge[i, j]] = -1
+    m = max(most, 1)
+    return out[:, :m], out_b[:, :m], fresh[:, :m]
+
+
 def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
     """`coarsen="refine"`: the cut of every cluster with points in the wave (points `idx`, final
     cuts `final_cut`) becomes the meet of those points' final cuts (`meet_of_cuts`); no node is
@@ -953,7 +1099,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    coarsen: str | None = None, waves=None, spread: bool | None = None,
                    split_fraction: float | None = None, quorum: float | None = None,
                    local: int | None = None, threshold_scale: float | None = None,
-                   sample_share: float | None = None, over_split: bool = True,
+                   sample_share: float | None = None, prune: bool | None = None,
+                   over_split: bool = True,
                    return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
@@ -970,7 +1117,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `waves`: sizes of the waves of each cluster before its last (``(16,)``: 16 points, then the
       rest; ``(1, 3)``: the representative, then the next 3 points, then the rest).
     - `spread`: the first wave takes points spread evenly over the cluster's scan order (ranks
-      ``floor(j * size / k)``, ``j < k``, the representative first) instead of the first `k`.
+      ``floor(j * size / k)``, ``j < k``, the representative first) instead of the first `k`;
+      each later wave before the last is spread the same way over the points the earlier waves
+      left (before: the next points in scan order, all on the cluster's top rows).
     - `split_fraction`: passed to the search (default: the search's).
     - `quorum` (``coarsen="refine"``): a node is split in advance when at least this share of the
       samples split it (`meet_of_cuts`; 1, the default: all of them, the meet).
@@ -986,6 +1135,13 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
       later points start from coarser meets (294.1 steps each instead of 291.1).
+    - `prune` (``coarsen="refine"``, default True, `DEFAULT_PRUNE`): before a wave's final cuts
+      serve as samples, each is reduced to the cut the sample *needed* (`_needed_cuts`): sibling
+      pairs of nodes it kept from its start cut whose parent already meets its criterion at the
+      end are merged back, level by level. The parents are evaluated at the sample (counted in
+      its `search_steps` and in `SpatialResult.prune_steps`), only where the children's bounds
+      leave room. Without it the over-split nodes of the representative's coarsened cut pass into
+      every meet made from the samples, and so into every later point.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
@@ -1032,6 +1188,28 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     Lightcuts 795.4 steps) is more sensitive to fine meets: ``1.5, 5`` 471.1 (68.9 %) but 3.28
     over-split; ``2, 8`` 482.6 (64.8 %), 2.13; ``1.5, 8`` (the defaults) 479.2 (66.0 %), 2.36.
 
+    **The samples' needed cuts** (``prune=True``, the default; 640x480, one core each; steps per
+    point with the representatives' searches and the pruning's evaluations; over-split: the
+    paper's count). A sample's final cut keeps the over-split nodes of the representative's cut
+    it started from, and every meet made from it passes them on: most of the hall's 4.9
+    over-split nodes were there (first wave 3.87). Merging them back before the meets:
+
+    ============  ==================  ==================  ===================
+    prune         conference          temple              hall (2 cores)
+    ============  ==================  ==================  ===================
+    False         317.05 / 2.01       479.19 / 2.36       1038.71 / 4.90
+    True          320.11 / 1.03       483.53 / 1.15       1057.16 / 2.34
+    ============  ==================  ==================  ===================
+
+    (Lightcuts: 537.65, 795.44, 1832.22 steps.) The pruning evaluates 2.3 / 3.2 / 14.6 parents a
+    point of the mean (counting also the parents the samples' own searches had evaluated: 326.56 /
+    493.88 / 1074.71 steps); its candidate filter (`_needed_cuts`) skips about half of the
+    sibling pairs. The over-split headroom it frees buys steps elsewhere only where the hall allows:
+    ``local=5`` gives 314.06 / 1.49 (conference), 475.07 / 1.83 (temple) but 2.96 on the hall.
+    Several waves of samples (``waves=(4, 12)``, each spread) make the samples cheaper but
+    pass more over-split on: 310.18 / 6.28 (conference), 452.99 / 11.99 (temple) without pruning,
+    318.69 / 1.64, 469.88 / 2.98 and 1050.0 / 3.45 (hall) with one level of it.
+
     **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
     point, which is sequential). The points of every cluster are searched in waves, by their rank
     in the cluster's scan order; all clusters' points of a wave go through the vectorized search
@@ -1066,6 +1244,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         raise ValueError(f"threshold_scale: must be at least 1, got {threshold_scale!r}")
     nloc = DEFAULT_LOCAL if local is None else int(local)
     share = DEFAULT_SAMPLE_SHARE if sample_share is None else float(sample_share)
+    prune = DEFAULT_PRUNE if prune is None else bool(prune)
     if share is not None and not 0.0 < share <= 1.0:
         raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
     if nloc < 0:
@@ -1094,10 +1273,17 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
             first = np.clip(np.ceil(share * csize), min(nloc or 1, sizes[0]), sizes[0]).astype(np.int64)
         if spread and clustering.num_clusters:
             rank = _spread_rank(rank, csize, clustering.cluster, first)
-        bounds = np.cumsum((0,) + sizes)
-        wave = np.searchsorted(bounds, rank, side="right") - 1
-        if share is not None:
-            wave = np.where(rank < first, 0, np.maximum(wave, 1))
+            # every later wave of samples spread over the points the earlier waves left
+            done = np.broadcast_to(np.asarray(first, np.int64), (n,)).copy()
+            for k in sizes[1:]:
+                later = rank >= done
+                d = done[later]
+                rank[later] = d + _spread_rank(rank[later] - d, np.maximum(csize[later] - d, 1),
+                                               clustering.cluster[later], k)
+                done += k
+        # wave of a rank: 0 below the first wave's size, then by the later sizes
+        wave = np.searchsorted(np.cumsum(sizes[1:]), rank - first, side="right") + 1
+        wave = np.where(rank < first, 0, wave)
     else:
         wave = np.zeros(n, np.int64)
     # initial cuts at the representatives
@@ -1124,6 +1310,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     samples = np.zeros(0, np.int64)
     sample_cut = np.full((0, 1), -1, np.int32)
     start_size = np.zeros(n, np.int32)
+    prune_steps = np.zeros(n, np.int32)
     for w in range(int(wave.max()) + 1 if n else 0):
         idx = np.nonzero(wave == w)[0]
         used.append(cuts)
@@ -1151,12 +1338,21 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         if not last_wave:
             tc = time.perf_counter()
             if coarsen == "refine":
-                wave_cut = np.full((len(idx), max([c.shape[1] for _, c in parts] + [1])), -1,
+                wave_cut = np.full((len(idx), max([c.shape[1] for _, c, _ in parts] + [1])), -1,
                                    np.int32)
                 where = np.empty(len(points), np.int64)
                 where[idx] = np.arange(len(idx))
-                for ids, c in parts:
+                for ids, c, _ in parts:
                     wave_cut[where[ids], :c.shape[1]] = c
+                if prune:
+                    wave_bound = np.zeros(wave_cut.shape, np.float32)
+                    for ids, c, bnd in parts:
+                        wave_bound[where[ids], :c.shape[1]] = bnd
+                    wave_cut, evals = _needed_cuts(tree, lights, points.subset(idx), materials,
+                                                   wave_cut, wave_bound, out["radiance"][idx],
+                                                   error_ratio, start=start_cuts.cut[start_of[idx]])
+                    out["search_steps"][idx] += evals
+                    prune_steps[idx] = evals
                 if nloc and len(samples) == 0:  # the first wave: its cuts as they are
                     sample_cut, samples = wave_cut, idx
                 elif nloc:
@@ -1191,9 +1387,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     stats["shadow_rays"] = int(out["shadow_rays"].sum())
     final_cut = None
     if return_cut:
-        width = max([c.shape[1] for _, c in cut_parts] + [1])
+        width = max([c.shape[1] for _, c, _ in cut_parts] + [1])
         final_cut = np.full((n, width), -1, np.int32)
-        for ids, c in cut_parts:
+        for ids, c, _ in cut_parts:
             final_cut[ids, :c.shape[1]] = c
     return SpatialResult(radiance=out["radiance"], cut_size=out["cut_size"],
                          search_steps=out["search_steps"], shadow_rays=out["shadow_rays"],
@@ -1202,7 +1398,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                          over_split_all=out["over_split_all"] if over_split else None,
                          cluster=clustering.cluster, wave=wave, grid=grid, clustering=clustering,
                          initial=initial, cuts_used=used, stats=stats, cut=final_cut,
-                         start_size=start_size)
+                         start_size=start_size, prune_steps=prune_steps)
 
 
 def render_spatial(ctx):
@@ -1211,7 +1407,8 @@ def render_spatial(ctx):
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
-    `quorum`, `local`, `threshold_scale`, `sample_share` (see `spatial_search`), `split_fraction`,
+    `quorum`, `local`, `threshold_scale`, `sample_share`, `prune` (see `spatial_search`),
+    `split_fraction`,
     `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
     `over_split_all`, every cut node whose parent met the criterion).
 
@@ -1239,7 +1436,7 @@ def render_spatial(ctx):
                          split_fraction=opts.get("split_fraction"),
                          quorum=opts.get("quorum"), local=opts.get("local"),
                          threshold_scale=opts.get("threshold_scale"),
-                         sample_share=opts.get("sample_share"),
+                         sample_share=opts.get("sample_share"), prune=opts.get("prune"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
     cl = res.clustering
@@ -1258,12 +1455,14 @@ def render_spatial(ctx):
 
 
 # Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
-# searched from the representative's cut at 1.5 times the threshold; every later point starts
-# from the meet of its 8 nearest samples (the finest local meet that keeps both the temple and
-# the conference under 2.5 over-split nodes a pixel at 640x480).
+# searched from the representative's cut at 1.5 times the threshold and pruned to the cuts they
+# needed; every later point starts from the meet of its 8 nearest samples (the finest local meet
+# that keeps the temple, the conference room and the hall under 2.5 over-split nodes a pixel at
+# 640x480: with 5 the hall has 2.96).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = None
+DEFAULT_PRUNE = True

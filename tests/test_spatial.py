@@ -242,12 +242,11 @@ def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
     size0 = res.start_size
     first = res.wave == 0  # the first wave starts from the representative's cut
     np.testing.assert_array_equal(size0[first], res.initial.size[res.cluster[first]])
-    assert np.all(res.search_steps >= size0)
-    assert np.all((res.search_steps - size0) % 2 == 0)
-    # the default (refine): later points start from a cut at least as fine as the initial one
+    own = res.search_steps - res.prune_steps  # samples also evaluate parents for their needed cuts
+    assert np.all(own >= size0)
+    assert np.all((own - size0) % 2 == 0)
     assert res.stats["coarsen"] == "refine" and res.wave.max() == 1
-    later = res.wave == 1
-    assert np.all(size0[later] >= res.initial.size[res.cluster[later]])
+    np.testing.assert_array_equal(res.prune_steps[res.wave == 1], 0)
     assert res.over_split_all is not None and np.all(res.over_split <= res.over_split_all)
 
 
@@ -368,14 +367,20 @@ def test_spread_rank_takes_evenly_spaced_points_first():
 
 
 def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
-    from jaxcuts._spatial import meet_of_cuts
+    from jaxcuts._spatial import _needed_cuts, meet_of_cuts, node_bounds_at
 
-    _, _, tree, _, res = small_run
+    scene, pts, tree, _, res = small_run
     first = res.wave == 0
     later_cut = res.cuts_used[1]
     idx = np.nonzero(first)[0]
     uc, grp = np.unique(res.cluster[idx], return_inverse=True)
-    meet = meet_of_cuts(tree, res.cut[idx], grp, len(uc))
+    # the first wave's cuts as the samples needed them (prune=True, the default)
+    sub = pts.subset(idx)
+    bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, res.cut[idx])
+    needed, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, res.cut[idx], bound,
+                                 res.radiance[idx], 0.02, start=res.initial.cut[res.cluster[idx]])
+    np.testing.assert_array_equal(evals, res.prune_steps[idx])
+    meet = meet_of_cuts(tree, needed, grp, len(uc))
     for j, k in enumerate(uc[::4]):
         want = sorted(int(x) for x in meet[4 * j] if x >= 0)
         assert sorted(int(x) for x in later_cut.cut[k] if x >= 0) == want
@@ -446,10 +451,12 @@ def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
         assert _covers_each_light_once(tree, res.cut[i]), i
     # a higher threshold at the representative: coarser initial cuts
     assert res.initial.size.sum() < base.initial.size.sum()
-    # each point's steps: the cut it started from plus two per split
-    assert np.all(res.search_steps >= res.start_size)
-    assert np.all((res.search_steps - res.start_size) % 2 == 0)
-    np.testing.assert_array_equal(res.cut_size, res.start_size + (res.search_steps - res.start_size) // 2)
+    # each point's steps: the cut it started from plus two per split (plus, for samples, the
+    # parents evaluated for their needed cuts)
+    own = res.search_steps - res.prune_steps
+    assert np.all(own >= res.start_size)
+    assert np.all((own - res.start_size) % 2 == 0)
+    np.testing.assert_array_equal(res.cut_size, res.start_size + (own - res.start_size) // 2)
     rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
         jc.luminance(base.radiance), 1e-6)
     assert float(np.mean(rel)) < 0.01
@@ -475,3 +482,116 @@ def test_first_wave_sized_per_cluster_with_sample_share(small_run):
         assert _covers_each_light_once(tree, res.cut[i]), i
     with pytest.raises(ValueError, match="sample_share"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, sample_share=0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# The samples' needed cuts (prune=True)
+# --------------------------------------------------------------------------------------------
+
+
+def test_needed_cuts_merge_exactly_the_pairs_whose_parent_meets_the_criterion(small_run):
+    from jaxcuts._spatial import _needed_cuts, node_bounds_at
+
+    scene, pts, tree, _, res = small_run
+    rng = np.random.default_rng(11)
+    idx = rng.choice(len(pts), size=min(200, len(pts)), replace=False)
+    sub = pts.subset(idx)
+    cut = res.cut[idx]
+    bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, cut)
+    radiance = res.radiance[idx]
+    rows, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
+                               radiance, 0.02, levels=1)
+    # without the children's bounds (all 0) every sibling pair is evaluated
+    rows_all, evals_all = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut,
+                                       np.zeros_like(bound), radiance, 0.02, levels=1)
+    thr = 0.02 * jc.luminance(radiance)
+    merged_somewhere = False
+    for i in range(len(idx)):
+        nodes = [int(c) for c in cut[i] if c >= 0]
+        b = dict(zip(nodes, bound[i][cut[i] >= 0]))
+        parents = sorted({int(tree.parent[c]) for c in nodes if tree.parent[c] >= 0
+                          and int(tree.left[tree.parent[c]]) in b and int(tree.right[tree.parent[c]]) in b})
+        pb = node_bounds_at(tree, scene.lights, pts.subset(idx[i:i + 1]), scene.material_table,
+                            np.array([parents or [-1]], np.int32))[0]
+        merge = {p for p, e in zip(parents, pb) if e <= thr[i]}
+        want = sorted([c for c in nodes if int(tree.parent[c]) not in merge] + list(merge))
+        assert sorted(int(x) for x in rows_all[i] if x >= 0) == want, i
+        assert _covers_each_light_once(tree, rows[i]), i
+        assert evals_all[i] == len(parents)
+        # the filter evaluates only pairs whose children's bounds fit under the threshold ...
+        fit = [p for p in parents if b[int(tree.left[p])] + b[int(tree.right[p])] <= thr[i]]
+        assert evals[i] == len(fit)
+        merged_somewhere |= bool(merge)
+    # ... and (the bound of a box covering the bounds inside it) loses no merge here
+    np.testing.assert_array_equal(rows, rows_all)
+    assert merged_somewhere and evals.sum() < evals_all.sum()
+    # level by level to the end: no pair of the needed cut has a parent that meets the criterion
+    deep, evals_deep = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
+                                    radiance, 0.02)
+    assert np.all(evals_deep >= evals) and np.all((deep >= 0).sum(1) <= (rows >= 0).sum(1))
+    for i in range(0, len(idx), 10):
+        nodes = {int(c) for c in deep[i] if c >= 0}
+        assert _covers_each_light_once(tree, list(nodes)), i
+        parents = sorted({int(tree.parent[c]) for c in nodes if tree.parent[c] >= 0
+                          and int(tree.left[tree.parent[c]]) in nodes
+                          and int(tree.right[tree.parent[c]]) in nodes})
+        if parents:
+            pb = node_bounds_at(tree, scene.lights, pts.subset(idx[i:i + 1]), scene.material_table,
+                                np.array([parents], np.int32))[0]
+            assert np.all(pb > thr[i]), i
+    # counting: parents above the start cut are new evaluations, those in or below it were
+    # evaluated by the point's own search
+    roots = np.tile(np.asarray(tree.roots, np.int32), (len(idx), 1))
+    same, none_new = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
+                                  radiance, 0.02, start=roots)
+    np.testing.assert_array_equal(same, deep)
+    np.testing.assert_array_equal(none_new, 0)
+    _, all_new = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
+                              radiance, 0.02, start=cut)
+    np.testing.assert_array_equal(all_new, evals_deep)
+
+
+def test_pruned_samples_keep_valid_cuts_and_pay_their_evaluations(small_run):
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, base = small_run
+    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(3, 5), return_cut=True)
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         prune=True, **kw)
+    plain = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                           prune=False, **kw)
+    for i in np.random.default_rng(5).choice(len(pts), size=min(100, len(pts)), replace=False):
+        assert _covers_each_light_once(tree, res.cut[i]), i
+    # samples (waves before the last) pay the parents they evaluate; the last wave pays none
+    last = res.wave == res.wave.max()
+    assert np.all(res.prune_steps[last] == 0) and res.prune_steps[~last].sum() > 0
+    np.testing.assert_array_equal(plain.prune_steps, 0)
+    own = res.search_steps - res.prune_steps
+    np.testing.assert_array_equal(res.cut_size, res.start_size + (own - res.start_size) // 2)
+    # the same samples reach the same cuts; later points start from coarser (or equal) meets
+    first = res.wave == 0
+    np.testing.assert_array_equal(res.cut[first], plain.cut[first])
+    assert res.start_size[~first].sum() < plain.start_size[~first].sum()
+    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
+        jc.luminance(base.radiance), 1e-6)
+    assert float(np.mean(rel)) < 0.01
+
+
+def test_later_waves_of_samples_are_spread_over_the_cluster(small_run):
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, _ = small_run
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(2, 4),
+                         over_split=False)
+    big = int(np.argmax(res.clustering.size))
+    members = np.nonzero(res.cluster == big)[0]  # scan order
+    size = len(members)
+    assert size >= 40
+    pos = {int(p): r for r, p in enumerate(members)}
+    first = sorted(pos[int(p)] for p in members[res.wave[members] == 0])
+    second = sorted(pos[int(p)] for p in members[res.wave[members] == 1])
+    assert first == [0, size // 2]
+    # the four of the second wave split what is left in four even parts, not its first four
+    left = [r for r in range(size) if r not in first]
+    assert second == [left[j * len(left) // 4] for j in range(4)]
