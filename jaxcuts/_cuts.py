@@ -422,8 +422,8 @@ class CutResult:
     - `cut_visible` (n, w) bool (``return_cut=True``): the visibility of each cut node's
       representative at the point, as the search traced it (True where `use_visibility` is False;
       False in the padding), else None.
-    - `cut_bound` (n, w) float32 (``return_cut=True``): each cut node's error bound at the point
-      (luminance, the search's `bound_fn`; 0 in the padding), else None.
+    - `cut_bound` (n, w) float32 (``return_cut="bounds"``): each cut node's error bound at the
+      point (luminance, the search's `bound_fn`; 0 in the padding), else None.
     - `unsplit` (n,) int32 (``count_unsplit=True``): how many nodes of the point's initial frontier
       are still in its final cut (never split; the roots when no frontier was given), else None.
     - `stats`: ``time_search_s`` (JAX kernels: selection, evaluation of bounds and estimates),
@@ -527,7 +527,8 @@ class _Search:
         self.point_glossy = np.any(pts[4] > 0, axis=1)
         self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
         self.use_visibility = bool(use_visibility)
-        self.return_cut = return_cut
+        self.return_cut = bool(return_cut)
+        self.return_bound = return_cut == "bounds"
         self.bar = bar
         self.pool: Pool | None = None
         n = len(self.pos)
@@ -611,7 +612,7 @@ class _Rows:
         s.rays[p] = self.rays[r]
         if s.return_cut:  # one block per call, assembled in `search` (no per-point loop)
             s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1), self.vis[r, :w] & valid,
-                                np.where(valid, self.bound[r, :w], 0)))
+                                np.where(valid, self.bound[r, :w], 0) if s.return_bound else None))
         if s.bar is not None:
             s.bar.update(len(r))
         s.clock.t["shading"] += time.perf_counter() - t0
@@ -772,7 +773,7 @@ PARALLEL_MIN_POINTS = 4096
 
 def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
            max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
-           point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
+           point_extra=None, return_cut: bool | str = False, split_fraction: float = SPLIT_FRACTION,
            progress: bool = False, count_unsplit: bool = False, threads: int | None = None) -> CutResult:
     """Find the lightcut of every shading point (the vectorized search of the module docstring).
 
@@ -831,7 +832,8 @@ def _merge_results(results: list[CutResult], wall: float) -> CutResult:
         widen = lambda a, v=0: np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=v)  # noqa: E731
         cut = np.concatenate([widen(r.cut, -1) for r in results])
         cut_visible = np.concatenate([widen(r.cut_visible) for r in results])
-        cut_bound = np.concatenate([widen(r.cut_bound) for r in results])
+        if results[0].cut_bound is not None:
+            cut_bound = np.concatenate([widen(r.cut_bound) for r in results])
     unsplit = cat("unsplit") if results[0].unsplit is not None else None
     busy = sum(r.stats["time_cuts_total_s"] for r in results)
     share = wall / busy if busy > 0 else 0.0
@@ -848,7 +850,7 @@ def _merge_results(results: list[CutResult], wall: float) -> CutResult:
 
 def search_points(tree, lights, points, materials, visibility_fn: Callable, *, error_ratio: float = 0.02,
                   max_cut: int = 1000, initial_frontier=None, bound_fn=None, use_visibility: bool = True,
-                  point_extra=None, return_cut: bool = False, split_fraction: float = SPLIT_FRACTION,
+                  point_extra=None, return_cut: bool | str = False, split_fraction: float = SPLIT_FRACTION,
                   progress: bool = False, count_unsplit: bool = False) -> CutResult:
     """Find the lightcut of every shading point on the calling thread (see `search`).
 
@@ -870,7 +872,8 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
       `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
     - `use_visibility`: False counts every node as visible and traces no ray.
     - `return_cut`: also return the final cuts (`CutResult.cut`) and the visibility of each cut
-      node's representative (`CutResult.cut_visible`).
+      node's representative (`CutResult.cut_visible`); ``"bounds"``: and each cut node's bound
+      (`CutResult.cut_bound`).
     - `count_unsplit`: also return, per point, the number of initial-frontier nodes that were
       never split (`CutResult.unsplit`; over-split accounting of restricted searches).
     - `split_fraction`: a pass splits the slots whose bound exceeds the threshold and
@@ -989,11 +992,13 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         width = int(s.cut_size.max()) if npts else 0
         cut = np.full((npts, max(width, 1)), -1, np.int32)
         cut_visible = np.zeros((npts, max(width, 1)), bool)
-        cut_bound = np.zeros((npts, max(width, 1)), np.float32)
+        if s.return_bound:
+            cut_bound = np.zeros((npts, max(width, 1)), np.float32)
         for p, nodes, vis, bnd in s.cut_parts:
             cut[p, :nodes.shape[1]] = nodes
             cut_visible[p, :vis.shape[1]] = vis
-            cut_bound[p, :bnd.shape[1]] = bnd
+            if bnd is not None:
+                cut_bound[p, :bnd.shape[1]] = bnd
         s.cut_parts.clear()
     clock.t["shading"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start

@@ -626,7 +626,7 @@ def _add_stats(acc: dict, st: dict, prefix: str = ""):
 
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
                       cluster, *, error_ratio, max_cut, split_fraction, over_split: bool,
-                      return_cut: bool, progress: bool, acc: dict):
+                      return_cut: bool | str, progress: bool, acc: dict):
     """Per-point searches of the points `idx`, each from its cluster's cut (DESIGN.md §4.4).
 
     Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
@@ -658,7 +658,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
             pts = points.subset(idx[sel])
             res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
                          max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
-                         return_cut=over_split or return_cut, progress=progress)
+                         return_cut=return_cut or over_split, progress=progress)
             _add_stats(acc, res.stats)
             for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
                 out[k][sel] = getattr(res, k)
@@ -843,7 +843,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
 
 def _needed_cuts(tree, lights, points, materials, cut: np.ndarray, cut_bound: np.ndarray,
                  radiance: np.ndarray, error_ratio: float, start: np.ndarray | None = None,
-                 levels: int = 8) -> tuple[np.ndarray, np.ndarray]:
+                 levels: int = 8, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The cuts the points needed: in each final cut `cut` ``(n, w)``, every pair of sibling nodes
     whose parent already meets the point's criterion, ``E_parent(x) <= error_ratio * Y(final
     estimate)``, is merged into the parent, level by level (a merged parent and its sibling make
@@ -871,43 +871,64 @@ def _needed_cuts(tree, lights, points, materials, cut: np.ndarray, cut_bound: np
 
     thr = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
     parent = np.asarray(tree.parent, np.int64)
-    rows = np.ascontiguousarray(cut, np.int32)
-    bound = np.ascontiguousarray(cut_bound, np.float32)
-    fresh = rows >= 0
+    nn = int(tree.num_nodes)
+    # merged in place, row by row (``copy=False``: in `cut` and `cut_bound` themselves, when they
+    # are contiguous int32 and float32; a fresh copy of a large array costs more than the merge)
+    rows = np.array(cut, np.int32, copy=copy, order="C")
+    bound = np.array(cut_bound, np.float32, copy=copy, order="C")
     evals = np.zeros(len(rows), np.int32)
     start = None if start is None else np.ascontiguousarray(start, np.int32)
-    for _ in range(levels):
-        cand = _pair_candidates(parent, rows, bound, fresh, thr, int(tree.num_nodes))
-        if not np.any(cand >= 0):
+    active = np.arange(len(rows))  # rows that merged at the last level (all at the first)
+    fresh = np.ones((1, 1), np.bool_)  # per active row: the parents merged at the last level
+    for level in range(levels):
+        cand = _pair_candidates(parent, rows, bound, fresh, level == 0, thr, active, nn)
+        has = np.any(cand >= 0, axis=1)
+        active, cand = active[has], cand[has]
+        if len(active) == 0:
             break
         new = cand >= 0
         if start is not None:  # parents the point's own search evaluated are not counted again
-            new &= ~_searched(parent, cand, start, int(tree.num_nodes))
-        evals += new.sum(1).astype(np.int32)
-        pb = node_bounds_at(tree, lights, points, materials, cand)
-        merge = np.where((cand >= 0) & (pb <= thr[:, None]), cand, -1).astype(np.int32)
-        if not np.any(merge >= 0):
+            new &= ~_searched(parent, cand, start, active, nn)
+        evals[active] += new.sum(1).astype(np.int32)
+        pb = node_bounds_at(tree, lights, points.subset(active), materials, cand)
+        merge = np.where((cand >= 0) & (pb <= thr[active, None]), cand, -1).astype(np.int32)
+        has = np.any(merge >= 0, axis=1)
+        active, merge, pb = active[has], merge[has], pb[has]
+        if len(active) == 0:
             break
-        rows, bound, fresh = _merge_pairs(parent, rows, bound, merge, pb, int(tree.num_nodes))
-    return rows, evals
+        fresh = _merge_pairs(parent, rows, bound, active, merge, pb, nn)
+    return rows[:, :_packed_width(rows)], evals
 
 
 @njit
-def _searched(parent, nodes, start, num_nodes):
-    """``(n, k)`` bool: which `nodes` of each row lie in or below the same row of `start` (the
-    cut the point's search started from: it evaluated them)."""
-    n, k = nodes.shape
+def _packed_width(rows):
+    """The most nodes in a row of `rows` (packed to the left, -1 after the last), at least 1."""
+    most = 1
+    for i in range(rows.shape[0]):
+        k = 0
+        while k < rows.shape[1] and rows[i, k] >= 0:
+            k += 1
+        most = max(most, k)
+    return most
+
+
+@njit
+def _searched(parent, nodes, start, active, num_nodes):
+    """``(m, k)`` bool: which `nodes` of each row ``t`` lie in or below row ``active[t]`` of
+    `start` (the cut the point's search started from: it evaluated them)."""
+    m, k = nodes.shape
     mark = np.zeros(num_nodes, np.bool_)
-    out = np.zeros((n, k), np.bool_)
-    for i in range(n):
+    out = np.zeros((m, k), np.bool_)
+    for t in range(m):
+        i = active[t]
         for j in range(start.shape[1]):
             if start[i, j] >= 0:
                 mark[start[i, j]] = True
         for j in range(k):
-            c = nodes[i, j]
+            c = nodes[t, j]
             while c >= 0 and not mark[c]:
                 c = parent[c]
-            out[i, j] = c >= 0
+            out[t, j] = c >= 0
         for j in range(start.shape[1]):
             if start[i, j] >= 0:
                 mark[start[i, j]] = False
@@ -915,73 +936,80 @@ def _searched(parent, nodes, start, num_nodes):
 
 
 @njit
-def _pair_candidates(parent, cut, bound, fresh, thr, num_nodes):
-    """Per row of `cut`, the parents both of whose children are in it, one of them `fresh` (a
-    pair not tried before), with bounds summing to at most ``thr[row]`` (in slot order of the
-    second child; -1 padded, trimmed to the widest row)."""
-    n, w = cut.shape
+def _pair_candidates(parent, cut, bound, fresh, all_fresh, thr, active, num_nodes):
+    """Per row ``active[t]`` of `cut`, the parents both of whose children are in it, one of them
+    fresh (``fresh[t, slot]``, or every node with `all_fresh`: a pair not tried before), with
+    bounds summing to at most the row's `thr` (in slot order of the second child).
+    **Returns:** ``(len(active), c)`` int32, -1 padded, trimmed to the widest row."""
+    w = cut.shape[1]
     first = np.full(num_nodes, -1, np.int64)  # slot of a parent's first child seen in the row
-    out = np.full((n, max(w // 2, 1)), -1, np.int32)
+    out = np.full((len(active), max(w // 2, 1)), -1, np.int32)
     most = 0
-    for i in range(n):
+    for t in range(len(active)):
+        i = active[t]
         k = 0
         for j in range(w):
             c = cut[i, j]
-            if c < 0 or parent[c] < 0:
-                continue
+            if c < 0:
+                break
             p = parent[c]
+            if p < 0:
+                continue
             f = first[p]
             if f < 0:
                 first[p] = j
-            elif (fresh[i, f] or fresh[i, j]) and bound[i, f] + bound[i, j] <= thr[i]:
-                out[i, k] = p
+            elif ((all_fresh or fresh[t, f] or fresh[t, j])
+                  and bound[i, f] + bound[i, j] <= thr[i]):
+                out[t, k] = p
                 k += 1
         most = max(most, k)
         for j in range(w):
             c = cut[i, j]
-            if c >= 0 and parent[c] >= 0:
+            if c < 0:
+                break
+            if parent[c] >= 0:
                 first[parent[c]] = -1
     return out[:, :max(most, 1)]
 
 
 @njit
-def _merge_pairs(parent, cut, bound, merge, merge_bound, num_nodes):
-    """`cut` (with its nodes' `bound`) where the two children of every parent in ``merge[row]``
-    are replaced by the parent (at the first child's place, with its bound from `merge_bound`),
-    packed to the left, -1 padded, trimmed to the widest row. **Returns:** ``(cut, bound,
-    fresh)``, `fresh` marking the merged parents."""
-    n, w = cut.shape
+def _merge_pairs(parent, cut, bound, active, merge, merge_bound, num_nodes):
+    """In place, in the rows ``active[t]`` of `cut` (packed to the left, -1 after the last node)
+    and of its nodes' `bound`: the two children of every parent in ``merge[t]`` are replaced by
+    the parent (at the first child's place, with its bound from ``merge_bound[t]``).
+    **Returns:** `fresh` ``(len(active), w)``: the merged parents' slots."""
+    w = cut.shape[1]
+    fresh = np.zeros((len(active), w), np.bool_)
     slot = np.full(num_nodes, -1, np.int64)  # parent to merge: its column in `merge`
-    out = np.full((n, w), -1, np.int32)
-    out_b = np.zeros((n, w), np.float32)
-    fresh = np.zeros((n, w), np.bool_)
-    most = 0
-    for i in range(n):
+    for t in range(len(active)):
+        i = active[t]
         for j in range(merge.shape[1]):
-            if merge[i, j] >= 0:
-                slot[merge[i, j]] = j
+            if merge[t, j] >= 0:
+                slot[merge[t, j]] = j
         k = 0
-        for j in range(w):
+        j = 0
+        while j < w and cut[i, j] >= 0:
             c = cut[i, j]
-            if c < 0:
-                continue
             p = parent[c]
             if p >= 0 and slot[p] >= 0:
-                out[i, k] = p
-                out_b[i, k] = merge_bound[i, slot[p]]
-                fresh[i, k] = True
+                b = merge_bound[t, slot[p]]
+                cut[i, k] = p
+                bound[i, k] = b
+                fresh[t, k] = True
                 k += 1
                 slot[p] = -2  # written: its other child is dropped
             elif p < 0 or slot[p] == -1:
-                out[i, k] = c
-                out_b[i, k] = bound[i, j]
+                cut[i, k] = c
+                bound[i, k] = bound[i, j]
                 k += 1
-        most = max(most, k)
+            j += 1
+        for jj in range(k, j):
+            cut[i, jj] = -1
+            bound[i, jj] = 0.0
         for j in range(merge.shape[1]):
-            if merge[i, j] >= 0:
-                slot[merge[i, j]] = -1
-    m = max(most, 1)
-    return out[:, :m], out_b[:, :m], fresh[:, :m]
+            if merge[t, j] >= 0:
+                slot[merge[t, j]] = -1
+    return fresh
 
 
 def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
@@ -1329,7 +1357,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx,
                                        start_cuts, start_of, error_ratio=error_ratio, max_cut=max_cut,
                                        split_fraction=sf, over_split=over_split,
-                                       return_cut=need_cut, progress=progress, acc=acc)
+                                       return_cut="bounds" if prune and coarsen == "refine" and not last_wave
+                                       else need_cut, progress=progress, acc=acc)
         if return_cut:
             cut_parts += parts
         start_size[idx] = start_cuts.size[start_of[idx]]
@@ -1350,7 +1379,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                         wave_bound[where[ids], :c.shape[1]] = bnd
                     wave_cut, evals = _needed_cuts(tree, lights, points.subset(idx), materials,
                                                    wave_cut, wave_bound, out["radiance"][idx],
-                                                   error_ratio, start=start_cuts.cut[start_of[idx]])
+                                                   error_ratio, start=start_cuts.cut[start_of[idx]],
+                                                   copy=False)
                     out["search_steps"][idx] += evals
                     prune_steps[idx] = evals
                 if nloc and len(samples) == 0:  # the first wave: its cuts as they are
