@@ -1163,7 +1163,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
       later points start from coarser meets (294.1 steps each instead of 291.1).
-    - `prune` (``coarsen="refine"``, default True, `DEFAULT_PRUNE`): before a wave's final cuts
+    - `prune` (``coarsen="refine"``, default False, `DEFAULT_PRUNE`): before a wave's final cuts
       serve as samples, each is reduced to the cut the sample *needed* (`_needed_cuts`): sibling
       pairs of nodes it kept from its start cut whose parent already meets its criterion at the
       end are merged back, level by level. The parents are evaluated at the sample (counted in
@@ -1216,7 +1216,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     Lightcuts 795.4 steps) is more sensitive to fine meets: ``1.5, 5`` 471.1 (68.9 %) but 3.28
     over-split; ``2, 8`` 482.6 (64.8 %), 2.13; ``1.5, 8`` (the defaults) 479.2 (66.0 %), 2.36.
 
-    **The samples' needed cuts** (``prune=True``, the default; 640x480, one core each; steps per
+    **The samples' needed cuts** (``prune=True``; 640x480, one core each; steps per
     point with the representatives' searches and the pruning's evaluations; over-split: the
     paper's count). A sample's final cut keeps the over-split nodes of the representative's cut
     it started from, and every meet made from it passes them on: most of the hall's 4.9
@@ -1237,6 +1237,12 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     Several waves of samples (``waves=(4, 12)``, each spread) make the samples cheaper but
     pass more over-split on: 310.18 / 6.28 (conference), 452.99 / 11.99 (temple) without pruning,
     318.69 / 1.64, 469.88 / 2.98 and 1050.0 / 3.45 (hall) with one level of it.
+    **Why it is off by default:** it costs time the spatial method cannot spare. Warm temple
+    search at 640x480, one core: +1.7 s of shading (the cut nodes' bounds the samples' searches
+    return, ``return_cut="bounds"``) and +0.6 s of pruning, 85.8 against 81.5 s with the over-split
+    count. In `jaxcuts bench table2` (medians of three) the spatial method became slower than
+    Lightcuts: temple 32.26 against 31.38 s, conference room 37.40 against 35.80 s (without it:
+    24.09 against 27.70 s and 30.16 against 32.95 s).
 
     **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
     point, which is sequential). The points of every cluster are searched in waves, by their rank
@@ -1485,14 +1491,15 @@ def render_spatial(ctx):
 
 
 # Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
-# searched from the representative's cut at 1.5 times the threshold and pruned to the cuts they
-# needed; every later point starts from the meet of its 8 nearest samples (the finest local meet
-# that keeps the temple, the conference room and the hall under 2.5 over-split nodes a pixel at
-# 640x480: with 5 the hall has 2.96).
+# searched from the representative's cut at 1.5 times the threshold; every later point starts
+# from the meet of its 8 nearest samples (the finest local meet that keeps both the temple and
+# the conference under 2.5 over-split nodes a pixel at 640x480). Pruning the samples' cuts
+# (`prune`) brings the hall under 2.5 too, but costs the time that made the spatial method
+# faster than Lightcuts on the temple and the conference room: off by default.
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = None
-DEFAULT_PRUNE = True
+DEFAULT_PRUNE = False

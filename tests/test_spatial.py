@@ -367,19 +367,20 @@ def test_spread_rank_takes_evenly_spaced_points_first():
 
 
 def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
-    from jaxcuts._spatial import _needed_cuts, meet_of_cuts, node_bounds_at
+    from jaxcuts._spatial import DEFAULT_PRUNE, _needed_cuts, meet_of_cuts, node_bounds_at
 
     scene, pts, tree, _, res = small_run
     first = res.wave == 0
     later_cut = res.cuts_used[1]
     idx = np.nonzero(first)[0]
     uc, grp = np.unique(res.cluster[idx], return_inverse=True)
-    # the first wave's cuts as the samples needed them (prune=True, the default)
-    sub = pts.subset(idx)
-    bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, res.cut[idx])
-    needed, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, res.cut[idx], bound,
-                                 res.radiance[idx], 0.02, start=res.initial.cut[res.cluster[idx]])
-    np.testing.assert_array_equal(evals, res.prune_steps[idx])
+    needed = res.cut[idx]
+    if DEFAULT_PRUNE:  # the first wave's cuts as the samples needed them
+        sub = pts.subset(idx)
+        bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, needed)
+        needed, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, needed, bound,
+                                     res.radiance[idx], 0.02, start=res.initial.cut[res.cluster[idx]])
+        np.testing.assert_array_equal(evals, res.prune_steps[idx])
     meet = meet_of_cuts(tree, needed, grp, len(uc))
     for j, k in enumerate(uc[::4]):
         want = sorted(int(x) for x in meet[4 * j] if x >= 0)
