@@ -537,7 +537,7 @@ class _Search:
         self.steps = np.zeros(n, np.int32)
         self.rays = np.zeros(n, np.int32)
         self.error_bound = np.zeros(n, np.float32)
-        self.cut_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.cut_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []
         self.unsplit: np.ndarray | None = None  # (n,) when counting (see `search`)
         self.initial: np.ndarray | None = None  # (chunk, kpad) initial frontiers, slot order
         self.chunk0 = 0  # first point of the chunk `initial` belongs to

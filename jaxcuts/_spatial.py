@@ -844,7 +844,8 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
 def _needed_cuts(tree, lights, points, materials, cut: np.ndarray, cut_bound: np.ndarray,
                  radiance: np.ndarray, error_ratio: float, start: np.ndarray | None = None,
                  levels: int = 8, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """The cuts the points needed: in each final cut `cut` ``(n, w)``, every pair of sibling nodes
+    """The cuts the points needed: in each final cut `cut` ``(n, w)`` (packed to the left, -1
+    padded; `cut_bound` its nodes' bounds), every pair of sibling nodes
     whose parent already meets the point's criterion, ``E_parent(x) <= error_ratio * Y(final
     estimate)``, is merged into the parent, level by level (a merged parent and its sibling make
     a new pair) up to `levels` times (``prune=True`` of `spatial_search`).
@@ -874,8 +875,9 @@ def _needed_cuts(tree, lights, points, materials, cut: np.ndarray, cut_bound: np
     nn = int(tree.num_nodes)
     # merged in place, row by row (``copy=False``: in `cut` and `cut_bound` themselves, when they
     # are contiguous int32 and float32; a fresh copy of a large array costs more than the merge)
-    rows = np.array(cut, np.int32, copy=copy, order="C")
-    bound = np.array(cut_bound, np.float32, copy=copy, order="C")
+    as_rows = np.array if copy else np.ascontiguousarray
+    rows = as_rows(cut, np.int32)
+    bound = as_rows(cut_bound, np.float32)
     evals = np.zeros(len(rows), np.int32)
     start = None if start is None else np.ascontiguousarray(start, np.int32)
     active = np.arange(len(rows))  # rows that merged at the last level (all at the first)
@@ -1165,10 +1167,10 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       later points start from coarser meets (294.1 steps each instead of 291.1).
     - `prune` (``coarsen="refine"``, default False, `DEFAULT_PRUNE`): before a wave's final cuts
       serve as samples, each is reduced to the cut the sample *needed* (`_needed_cuts`): sibling
-      pairs of nodes it kept from its start cut whose parent already meets its criterion at the
-      end are merged back, level by level. The parents are evaluated at the sample (counted in
-      its `search_steps` and in `SpatialResult.prune_steps`), only where the children's bounds
-      leave room. Without it the over-split nodes of the representative's coarsened cut pass into
+      pairs of its cut whose parent already meets its criterion at the end are merged back, level
+      by level. The parents are evaluated at the sample only where the children's bounds leave
+      room; those above the cut it started from are new evaluations (counted in its
+      `search_steps` and in `SpatialResult.prune_steps`). Without it the over-split nodes of the representative's coarsened cut pass into
       every meet made from the samples, and so into every later point.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
