@@ -529,25 +529,6 @@ def count_over_split(tree, lights, points, materials, cut: np.ndarray, radiance:
     return ((parent >= 0) & (bound <= threshold[:, None])).sum(1).astype(np.int32)
 
 
-def _sibling_parents(tree, rows: np.ndarray) -> np.ndarray:
-    """Per row of cut nodes, the parents both of whose children are in the row (padded -1)."""
-    parent = np.where(rows >= 0, np.asarray(tree.parent)[np.maximum(rows, 0)], -1)
-    k, w = rows.shape
-    r = np.repeat(np.arange(k), w)
-    p = parent.reshape(-1)
-    ok = p >= 0
-    key = r[ok].astype(np.int64) * (int(tree.num_nodes) + 1) + p[ok]
-    uniq, counts = np.unique(key, return_counts=True)
-    both = uniq[counts == 2]
-    rr = (both // (int(tree.num_nodes) + 1)).astype(np.int64)
-    pp = (both % (int(tree.num_nodes) + 1)).astype(np.int32)
-    counts_r = np.bincount(rr, minlength=k)
-    out = np.full((k, max(int(counts_r.max()) if k else 0, 1)), -1, np.int32)
-    start = np.concatenate([[0], np.cumsum(counts_r)[:-1]])
-    out[rr, np.arange(len(rr)) - start[rr]] = pp
-    return out
-
-
 def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """A copy of the padded cuts `cut` whose rows `which` are replaced by `rows` (widened as needed)."""
     out = np.full((len(cut), max(cut.shape[1], rows.shape[1])), -1, np.int32)
@@ -555,28 +536,6 @@ def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.nd
     out[which] = -1
     out[which, :rows.shape[1]] = rows
     return out
-
-
-def _merge_siblings(tree, rows: np.ndarray, merge_parents: np.ndarray) -> np.ndarray:
-    """Replace, in each row, the two children of every parent of `merge_parents[row]` by the
-    parent; rows stay packed to the left."""
-    k, w = rows.shape
-    parent = np.where(rows >= 0, np.asarray(tree.parent)[np.maximum(rows, 0)], -1)
-    mm = int(tree.num_nodes) + 1
-    mkey = np.arange(k)[:, None].astype(np.int64) * mm + merge_parents
-    mkey = np.sort(mkey[merge_parents >= 0])
-    key = np.arange(k)[:, None].astype(np.int64) * mm + parent
-    hit = (parent >= 0) & np.isin(key, mkey)
-    # the first child of a merged pair (in slot order) becomes the parent, the second is dropped
-    flat = np.where(hit.reshape(-1), key.reshape(-1), -1)
-    first = np.zeros(k * w, bool)
-    sel = np.nonzero(flat >= 0)[0]
-    _, idx = np.unique(flat[sel], return_index=True)
-    first[sel[idx]] = True
-    first = first.reshape(k, w)
-    new = np.where(first, parent, rows)
-    keep = ~hit | first
-    return _pack_rows(new, keep)
 
 
 @dataclasses.dataclass
@@ -690,8 +649,14 @@ def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, clus
     order = np.argsort(cid, kind="stable")
     idx, cid, radiance = idx[order], cid[order], radiance[order]
     uc, start = np.unique(cid, return_index=True)
-    cand = _sibling_parents(tree, cuts.cut[uc])  # (u, c)
-    if cand.shape[1] == 0 or not np.any(cand >= 0):
+    # every sibling pair of the clusters' cuts (no bound filter), merged in place in a copy
+    parent, nn = np.asarray(tree.parent, np.int64), int(tree.num_nodes)
+    new_rows = np.array(cuts.cut[uc], np.int32)
+    everyone = np.arange(len(uc))
+    no_bound = np.zeros(new_rows.shape, np.float32)
+    cand = _pair_candidates(parent, new_rows, no_bound, np.ones((1, 1), np.bool_), True,
+                            np.full(len(uc), np.inf, np.float32), everyone, nn)  # (u, c)
+    if not np.any(cand >= 0):
         return cuts, 0
     pos = np.searchsorted(uc, cid)
     rows = cand[pos]
@@ -699,9 +664,12 @@ def _coarsen_after_wave(tree, lights, points, materials, cuts: InitialCuts, clus
     thr = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
     ok = (rows >= 0) & (bound <= thr[:, None])
     all_ok = np.logical_and.reduceat(ok, start, axis=0)
-    merge = np.where(all_ok, cand, -1)
+    merge = np.where(all_ok, cand, -1).astype(np.int32)
     evaluated = np.add.reduceat((rows >= 0).sum(1), start)
-    new_rows = _merge_siblings(tree, cuts.cut[uc], merge)
+    has = np.any(merge >= 0, axis=1)
+    _merge_pairs(parent, new_rows, no_bound, everyone[has], merge[has],
+                 np.zeros(merge[has].shape, np.float32), nn)
+    new_rows = new_rows[:, :_packed_width(new_rows)]
     cut = _replace_rows(cuts.cut, uc, new_rows)
     size = cuts.size.copy()
     size[uc] = (new_rows >= 0).sum(1)
