@@ -69,6 +69,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import heapq
+import threading
 import time
 from typing import Callable, NamedTuple
 
@@ -418,7 +419,8 @@ class CutResult:
       split), `shadow_rays` (n,) int32.
     - `error_bound` (n,) float32: sum of the cut nodes' error bounds (luminance), a certified upper
       bound of ``|Y(radiance) - Y(exact)|`` when visibility was traced and `bound_fn` is the default.
-    - `cut` (n, w) int32 node ids padded with -1 (``return_cut=True``), else None.
+    - `cut` (n, w) int32 node ids padded with -1 (`return_cut` True, ``"nodes"`` or
+      ``"bounds"``), else None.
     - `cut_visible` (n, w) bool (``return_cut=True``): the visibility of each cut node's
       representative at the point, as the search traced it (True where `use_visibility` is False;
       False in the padding), else None.
@@ -505,6 +507,33 @@ class _Batch:
     rays: np.ndarray
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, shape, dtype, fill=None) -> np.ndarray:
+    """An array of `shape` (filled with `fill` unless None) in a buffer kept per thread under
+    `name` and reused by later calls, grown when too small.
+
+    The initial frontier of every chunk of points (`search_points`: its rows, bounds, estimates
+    and visibility, up to ``CHUNK_SLOTS`` slots, 84 MB, and its pairs' kernel outputs and shadow
+    rays, 132 MB more) lives only until the chunk's points are in the pools, so one buffer serves
+    every chunk and every later `search`. Fresh arrays of that size
+    cost a page fault per page on first touch, and on a fragmented machine a stall while the
+    kernel compacts memory for the huge pages numpy asks for: freshly allocated, the initial
+    frontiers took 9.4 % of a warm spatial render of the temple at 640x480 (many short `search`
+    calls), the same writes into a warm buffer a fraction of that.
+    """
+    size = int(np.prod(shape))
+    buf = getattr(_SCRATCH, name, None)
+    if buf is None or buf.size < size or buf.dtype != dtype:
+        buf = np.empty(max(size, 1), dtype)
+        setattr(_SCRATCH, name, buf)
+    out = buf[:size].reshape(shape)
+    if fill is not None:
+        out.fill(fill)
+    return out
+
+
 class _Search:
     """The state shared by the levels of one `search` call: inputs, device pool, outputs, clock."""
 
@@ -527,7 +556,10 @@ class _Search:
         self.point_glossy = np.any(pts[4] > 0, axis=1)
         self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
         self.use_visibility = bool(use_visibility)
+        if return_cut not in (False, True, "nodes", "bounds"):
+            raise ValueError(f"return_cut: expected False, True, 'nodes' or 'bounds', got {return_cut!r}")
         self.return_cut = bool(return_cut)
+        self.return_visible = return_cut is True
         self.return_bound = return_cut == "bounds"
         self.bar = bar
         self.pool: Pool | None = None
@@ -611,7 +643,8 @@ class _Rows:
         s.steps[p] = self.steps[r]
         s.rays[p] = self.rays[r]
         if s.return_cut:  # one block per call, assembled in `search` (no per-point loop)
-            s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1), self.vis[r, :w] & valid,
+            s.cut_parts.append((p, np.where(valid, self.node[r, :w], -1),
+                                self.vis[r, :w] & valid if s.return_visible else None,
                                 np.where(valid, self.bound[r, :w], 0) if s.return_bound else None))
         if s.bar is not None:
             s.bar.update(len(r))
@@ -831,7 +864,8 @@ def _merge_results(results: list[CutResult], wall: float) -> CutResult:
         width = max(r.cut.shape[1] for r in results)
         widen = lambda a, v=0: np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=v)  # noqa: E731
         cut = np.concatenate([widen(r.cut, -1) for r in results])
-        cut_visible = np.concatenate([widen(r.cut_visible) for r in results])
+        if results[0].cut_visible is not None:
+            cut_visible = np.concatenate([widen(r.cut_visible) for r in results])
         if results[0].cut_bound is not None:
             cut_bound = np.concatenate([widen(r.cut_bound) for r in results])
     unsplit = cat("unsplit") if results[0].unsplit is not None else None
@@ -871,9 +905,10 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
       (JAX, broadcasting, luminance; pass a module-level function so that it is not recompiled);
       `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
     - `use_visibility`: False counts every node as visible and traces no ray.
-    - `return_cut`: also return the final cuts (`CutResult.cut`) and the visibility of each cut
-      node's representative (`CutResult.cut_visible`); ``"bounds"``: and each cut node's bound
-      (`CutResult.cut_bound`).
+    - `return_cut`: True: also return the final cuts (`CutResult.cut`) and the visibility of each
+      cut node's representative (`CutResult.cut_visible`); ``"nodes"``: the cuts only;
+      ``"bounds"``: the cuts and each cut node's bound (`CutResult.cut_bound`), no visibility
+      (every (points, cut) array returned is a large fresh allocation: ask only for what is used).
     - `count_unsplit`: also return, per point, the number of initial-frontier nodes that were
       never split (`CutResult.unsplit`; over-split accounting of restricted searches).
     - `split_fraction`: a pass splits the slots whose bound exceeds the threshold and
@@ -931,7 +966,8 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         raw = np.broadcast_to(roots[None, :], (nc, k0)) if frontier_all is None \
             else frontier_all[c0:c1]
         fr, cnt0, pi, flat, node0, n_diffuse = initial_pairs(
-            np.ascontiguousarray(raw, np.int32), kpad, s.point_glossy[c0:c1])
+            np.ascontiguousarray(raw, np.int32), _scratch("fr", (nc, kpad), np.int32),
+            s.point_glossy[c0:c1])
         if np.any(cnt0 == 0):
             raise ValueError("initial_frontier: a point has an empty frontier")
         rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
@@ -940,16 +976,16 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
             s.initial, s.chunk0 = fr, c0
         # only the slots holding a node are evaluated (flat pairs, as in the passes), as visible;
         # the kernels also build the shadow rays, and blocked estimates are zeroed afterwards
-        b0 = np.zeros((nc, kpad), np.float32)
-        e0 = np.zeros((3, nc, kpad), np.float32)
+        b0 = _scratch("bound", (nc, kpad), np.float32, 0)
+        e0 = _scratch("est", (3, nc, kpad), np.float32, 0)
         npair = len(flat)
-        bp = np.empty(npair, np.float32)  # per pair, in the kernels' order
-        ep = np.empty((3, npair), np.float32)
+        bp = _scratch("pair_bound", npair, np.float32)  # per pair, in the kernels' order
+        ep = _scratch("pair_est", (3, npair), np.float32)
         rays = s.tracer is not None
         if rays:
-            r_org = np.empty((npair, 3), np.float32)
-            r_dir = np.empty((npair, 3), np.float32)
-            r_len = np.empty(npair, np.float32)
+            r_org = _scratch("ray_org", (npair, 3), np.float32)
+            r_dir = _scratch("ray_dir", (npair, 3), np.float32)
+            r_len = _scratch("ray_len", npair, np.float32)
         prows = _pow2(nc, 1024)
         cpts = np.zeros((16, prows), np.float32)
         cpts[:, :nc] = s.point[c0:c1].T
@@ -969,7 +1005,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                     r_org[a:e] = np.asarray(ray[0])[:k]
                     r_dir[a:e] = np.asarray(ray[1])[:k]
                     r_len[a:e] = np.asarray(ray[2])[:k]
-        v0 = np.zeros(fr.shape, bool)
+        v0 = _scratch("vis", fr.shape, np.bool_, False)
         if not use_visibility:
             vis = np.ones(npair, bool)
         elif rays:
@@ -991,12 +1027,14 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     if return_cut:
         width = int(s.cut_size.max()) if npts else 0
         cut = np.full((npts, max(width, 1)), -1, np.int32)
-        cut_visible = np.zeros((npts, max(width, 1)), bool)
+        if s.return_visible:
+            cut_visible = np.zeros((npts, max(width, 1)), bool)
         if s.return_bound:
             cut_bound = np.zeros((npts, max(width, 1)), np.float32)
         for p, nodes, vis, bnd in s.cut_parts:
             cut[p, :nodes.shape[1]] = nodes
-            cut_visible[p, :vis.shape[1]] = vis
+            if vis is not None:
+                cut_visible[p, :vis.shape[1]] = vis
             if bnd is not None:
                 cut_bound[p, :bnd.shape[1]] = bnd
         s.cut_parts.clear()

@@ -198,17 +198,19 @@ def scatter_initial(bound_f, est_f, vis_f, flat, bnd, est, vis):
 
 
 @njit
-def initial_pairs(frontier, kpad, glossy):
+def initial_pairs(frontier, fr, glossy):
     """The initial frontiers of a chunk of points as dense rows and flat (point, node) pairs.
 
-    **Arguments:** `frontier` ``(n, k)`` int32 node ids, -1 padded anywhere; `kpad` >= k, the
-    row width of the result; `glossy` ``(n,)`` per point. **Returns:** ``(fr, count, prow, flat,
-    node, n_diffuse)``: `fr` ``(n, kpad)`` with each row's nodes first (in their order), their
-    `count`; per filled slot its row, flat slot index ``row * kpad + slot`` and node, the pairs of
-    diffuse points first (each point's in slot order), and how many those are.
+    **Arguments:** `frontier` ``(n, k)`` int32 node ids, -1 padded anywhere; `fr` ``(n, kpad)``
+    int32, ``kpad >= k``: the rows to write (overwritten; a buffer reused between chunks);
+    `glossy` ``(n,)`` per point. **Returns:** ``(fr, count, prow, flat, node, n_diffuse)``: `fr`
+    with each row's nodes first (in their order), -1 after them, their `count`; per filled slot
+    its row, flat slot index ``row * kpad + slot`` and node, the pairs of diffuse points first
+    (each point's in slot order), and how many those are.
     """
     n, k = frontier.shape
-    fr = np.full((n, kpad), -1, np.int32)
+    kpad = fr.shape[1]
+    fr[:] = -1
     count = np.zeros(n, np.int32)
     n_diffuse = 0
     for i in range(n):

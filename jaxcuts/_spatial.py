@@ -436,7 +436,7 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
     res = search(tree, lights, reps, materials, _no_visibility,
                  error_ratio=error_ratio * float(threshold_scale),
                  max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
-                 point_extra=corners, return_cut=True,
+                 point_extra=corners, return_cut="nodes",
                  split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
                  progress=progress)
     cut = _pack_rows(res.cut, res.cut >= 0)
@@ -611,13 +611,17 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
         step = max(4096, (1 << 23) // int(wdt))
         for a in range(0, len(group_sel), step):
             sel = group_sel[a:a + step]
-            rows = cuts.cut[cid[sel]]
-            rows = rows[:, :wdt] if rows.shape[1] >= wdt else np.pad(
-                rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+            # only the group's `wdt` columns are gathered (a row holds at most `wdt` nodes,
+            # packed to the left): a gather of the full width (up to `max_cut`) was 5.7 % of a
+            # warm temple render at 640x480
+            rows = cuts.cut[:, :wdt][cid[sel]]
+            if rows.shape[1] < wdt:
+                rows = np.pad(rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
             pts = points.subset(idx[sel])
             res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
                          max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
-                         return_cut=return_cut or over_split, progress=progress)
+                         return_cut=return_cut or ("nodes" if over_split else False),
+                         progress=progress)
             _add_stats(acc, res.stats)
             for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
                 out[k][sel] = getattr(res, k)
@@ -982,6 +986,26 @@ def _merge_pairs(parent, cut, bound, active, merge, merge_bound, num_nodes):
     return fresh
 
 
+def _prune_parts(tree, lights, points, materials, parts, radiance, error_ratio, start_cuts,
+                 start_of, prune_steps, copy: bool):
+    """`_needed_cuts` of the cuts of a wave's search calls, call by call: `parts` is a list of
+    ``(point ids, cuts, cut bounds)`` (`_search_from_cuts`), each reduced in place (``copy=False``)
+    with the start rows ``start_cuts.cut[start_of[ids]]`` gathered only as wide as they are (a
+    copy of the wave's cuts and bounds at the widest cut's width was most of the pruning's time).
+    The evaluations go to `prune_steps` (by point id). **Returns:** the parts with the needed cuts
+    (and no bounds)."""
+    out = []
+    for ids, c, bnd in parts:
+        row = start_of[ids]
+        ws = max(int(start_cuts.size[row].max()), 1) if len(ids) else 1
+        need, evals = _needed_cuts(tree, lights, points.subset(ids), materials, c, bnd,
+                                   radiance[ids], error_ratio, start=start_cuts.cut[:, :ws][row],
+                                   copy=copy)
+        prune_steps[ids] = evals
+        out.append((ids, need, None))
+    return out
+
+
 def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
     """`coarsen="refine"`: the cut of every cluster with points in the wave (points `idx`, final
     cuts `final_cut`) becomes the meet of those points' final cuts (`meet_of_cuts`); no node is
@@ -1334,7 +1358,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                                        start_cuts, start_of, error_ratio=error_ratio, max_cut=max_cut,
                                        split_fraction=sf, over_split=over_split,
                                        return_cut="bounds" if prune and coarsen == "refine" and not last_wave
-                                       else need_cut, progress=progress, acc=acc)
+                                       else ("nodes" if need_cut else False),
+                                       progress=progress, acc=acc)
         if return_cut:
             cut_parts += parts
         start_size[idx] = start_cuts.size[start_of[idx]]
@@ -1343,22 +1368,17 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         if not last_wave:
             tc = time.perf_counter()
             if coarsen == "refine":
+                if prune:  # every part's cuts reduced to the needed cuts where they lie
+                    parts = _prune_parts(tree, lights, points, materials, parts, out["radiance"],
+                                         error_ratio, start_cuts, start_of, prune_steps,
+                                         copy=return_cut)
+                    out["search_steps"][idx] += prune_steps[idx]
                 wave_cut = np.full((len(idx), max([c.shape[1] for _, c, _ in parts] + [1])), -1,
                                    np.int32)
                 where = np.empty(len(points), np.int64)
                 where[idx] = np.arange(len(idx))
                 for ids, c, _ in parts:
                     wave_cut[where[ids], :c.shape[1]] = c
-                if prune:
-                    wave_bound = np.zeros(wave_cut.shape, np.float32)
-                    for ids, c, bnd in parts:
-                        wave_bound[where[ids], :c.shape[1]] = bnd
-                    wave_cut, evals = _needed_cuts(tree, lights, points.subset(idx), materials,
-                                                   wave_cut, wave_bound, out["radiance"][idx],
-                                                   error_ratio, start=start_cuts.cut[start_of[idx]],
-                                                   copy=False)
-                    out["search_steps"][idx] += evals
-                    prune_steps[idx] = evals
                 if nloc and len(samples) == 0:  # the first wave: its cuts as they are
                     sample_cut, samples = wave_cut, idx
                 elif nloc:

@@ -262,6 +262,36 @@ def test_cut_visibility_unsplit_and_padding(scene):
     assert b.unsplit is None and (a.unsplit < len(kids)).any()
 
 
+def test_return_cut_modes(scene):
+    """``return_cut``: True gives the cuts and their visibility, ``"nodes"`` the cuts only,
+    ``"bounds"`` the cuts and their nodes' bounds (summing to `error_bound`); the same search
+    every time (the initial-frontier buffers reused between calls change nothing); a mode that
+    does not exist is refused."""
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 40, seed=5)
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    runs = {m: search(tree, scene.lights, pts, scene.material_table, vis, return_cut=m)
+            for m in (True, "nodes", "bounds", False)}
+    full = runs[True]
+    for m, r in runs.items():
+        np.testing.assert_array_equal(r.radiance, full.radiance)
+        np.testing.assert_array_equal(r.search_steps, full.search_steps)
+        if m is not False:
+            np.testing.assert_array_equal(r.cut, full.cut)
+    assert runs[False].cut is None
+    assert runs["nodes"].cut_visible is None and runs["nodes"].cut_bound is None
+    assert runs["bounds"].cut_visible is None and full.cut_bound is None
+    bnd = runs["bounds"].cut_bound
+    assert bnd.shape == full.cut.shape and np.all(bnd[full.cut < 0] == 0)
+    np.testing.assert_allclose(bnd.sum(1), full.error_bound, rtol=1e-5)
+    with pytest.raises(ValueError, match="return_cut"):
+        search(tree, scene.lights, pts, scene.material_table, vis, return_cut="visible")
+
+
 def test_heap_point_extra(scene):
     """`heap_cut(point_extra=...)` reaches `bound_fn` as `pt.extra`, as in `search`."""
     tree = tree_for(scene, 0)
