@@ -1153,11 +1153,12 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `sample_share` (in (0, 1], default None: every cluster's first wave is ``waves[0]``
       points): the first wave of a cluster of ``s`` points is ``ceil(sample_share * s)`` points,
       at least `local` (or the whole cluster) and at most ``waves[0]``; small clusters then pay
-      fewer full searches. Measured on the conference room at 640x480 (defaults otherwise):
+      fewer full searches. Measured on the conference room at 640x480 (defaults otherwise, without
+      pruning):
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
       later points start from coarser meets (294.1 steps each instead of 291.1).
-    - `prune` (``coarsen="refine"``, default False, `DEFAULT_PRUNE`): before a wave's final cuts
+    - `prune` (``coarsen="refine"``, default True, `DEFAULT_PRUNE`): before a wave's final cuts
       serve as samples, each is reduced to the cut the sample *needed* (`_needed_cuts`): sibling
       pairs of its cut whose parent already meets its criterion at the end are merged back, level
       by level. The parents are evaluated at the sample only where the children's bounds leave
@@ -1231,12 +1232,22 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     Several waves of samples (``waves=(4, 12)``, each spread) make the samples cheaper but
     pass more over-split on: 310.18 / 6.28 (conference), 452.99 / 11.99 (temple) without pruning,
     318.69 / 1.64, 469.88 / 2.98 and 1050.0 / 3.45 (hall) with one level of it.
-    **Why it is off by default:** it costs time the spatial method cannot spare. Warm temple
-    search at 640x480, one core: +1.7 s of shading (the cut nodes' bounds the samples' searches
-    return, ``return_cut="bounds"``) and +0.6 s of pruning, 85.8 against 81.5 s with the over-split
-    count. In `jaxcuts bench table2` (medians of three) the spatial method became slower than
-    Lightcuts: temple 32.26 against 31.38 s, conference room 37.40 against 35.80 s (without it:
-    24.09 against 27.70 s and 30.16 against 32.95 s).
+    **Its cost, and why it is the default since session 5.** At first it made the spatial method
+    slower than Lightcuts in `jaxcuts bench table2` (medians of three, one core: temple 32.26
+    against 31.38 s, conference room 37.40 against 35.80 s), mostly through fresh (points, max
+    cut) copies of the samples' cuts and bounds, which are slow to touch on a fragmented machine.
+    With the pruning done in place on each search call's cuts, the search's initial-frontier
+    buffers reused, and no visibility array returned that nobody reads, a warm temple render at
+    640x480 (one core, over-split not counted) takes 24.9 / 24.3 s with it against 26.1 / 22.8 s
+    without it (Lightcuts 30.6 / 28.5 s), and Table 2 gives temple 24.78 against 27.83 s,
+    conference room 30.11 against 31.10 s (README).
+    **Finer meets against the over-split** (with pruning, 640x480, one core; steps / paper's
+    over-split): conference ``sample_share=0.125`` 317.68 / 1.09, with ``local`` 6 / 5 / 4:
+    312.73 / 1.41, 309.83 / 1.64, 306.50 / 2.01 (75.4 % saved: the paper's 74 % needs
+    ``local=4``); hall ``local=6`` 1049.55 / 2.67 and with ``sample_share=0.125`` 1035.15 / 2.62:
+    the hall's later points need the meet of 8 samples to stay under 2.5 (its 16 samples a cluster
+    keep 3.5-3.9 over-split nodes each, from the representative's cut), the conference room's
+    savings need 4. No one `local` meets both.
 
     **Progressive coarsening** (``coarsen="waves"``; the paper updates the initial cut after each
     point, which is sequential). The points of every cluster are searched in waves, by their rank
@@ -1482,14 +1493,14 @@ def render_spatial(ctx):
 
 # Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
 # searched from the representative's cut at 1.5 times the threshold; every later point starts
-# from the meet of its 8 nearest samples (the finest local meet that keeps both the temple and
-# the conference under 2.5 over-split nodes a pixel at 640x480). Pruning the samples' cuts
-# (`prune`) brings the hall under 2.5 too, but costs the time that made the spatial method
-# faster than Lightcuts on the temple and the conference room: off by default.
+# from the meet of its 8 nearest samples, each sample's cut pruned to the cut it needed first
+# (`prune`): the finest local meet that keeps the temple, the conference room and the hall under
+# 2.5 over-split nodes a pixel at 640x480 (the hall needs 8 samples; the conference room's
+# paper-level savings would need 4).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = None
-DEFAULT_PRUNE = False
+DEFAULT_PRUNE = True
