@@ -1023,15 +1023,17 @@ def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum:
     return InitialCuts(_pack_rows(cut, cut >= 0), size, cuts.steps.copy()), changed
 
 
-def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, quorum: float = 1.0):
+def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, quorum: float = 1.0,
+                 budget: float | None = None):
     """Per later point, the meet of the final cuts of the `k` samples of its cluster nearest to it
     in space (``coarsen="refine"`` with ``local=k``).
 
     **Arguments:** `position` (n, 3) of all points; `cluster` (n,) their clusters; `later` (m,)
     the points to start; `samples` (s,) the points already searched, `sample_cut` (s, w) their
-    final cuts. **Returns:** ``(rows, group)``: the distinct meets `(g, w')` (packed, -1 padded) and
-    the row of each later point `(m,)`. Points with the same `k` nearest samples share a row; a
-    cluster with fewer than `k` samples uses all of them. No node is evaluated.
+    final cuts. **Returns:** ``(rows, group, k)``: the distinct meets `(g, w')` (packed, -1 padded),
+    the row of each later point `(m,)` and the number of samples its meet was asked for `(m,)`. Points with the same `k` nearest samples share a row; a
+    cluster with fewer than `k` samples uses all of them. No node is evaluated. With a `budget`
+    every cluster has its own ``k <= k`` (`_local_sizes`).
     """
     pos = np.asarray(position, np.float64)
     uc, scl = np.unique(np.asarray(cluster, np.int64)[samples], return_inverse=True)
@@ -1041,20 +1043,24 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     if np.any(uc[np.minimum(row, len(uc) - 1)] != lc):
         raise ValueError("_local_meets: a later point's cluster has no sample")
     cand = table[row]  # (m, width) sample slots
-    kk = min(int(k), table.shape[1])
-    near = _nearest_slots(pos[later], pos[samples], cand, kk)
+    kc = np.full(len(uc), int(k), np.int64)  # k of every cluster with samples
+    if budget is not None:
+        kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, int(k), float(budget))
+    kk = max(min(int(kc.max()) if len(kc) else 1, table.shape[1]), 1)
+    near = _nearest_slots(pos[later], pos[samples], cand, kk, kc[row])
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
     rows = _meets(tree, sample_cut, uniq, quorum)
-    return rows, group
+    return rows, group, kc[row]
 
 
 @njit
-def _nearest_slots(pos, sample_pos, cand, kk):
-    """Per row of `cand` ``(m, width)`` (sample slots, -1: none), the `kk` slots whose samples
-    (`sample_pos` by slot) are nearest to `pos` ``(m, 3)`` -- squared distances in float64 summed
-    x, y, z in that order, ties to the earlier slot -- sorted ascending, -1 where a row has fewer
-    than `kk` candidates (what a stable argsort of the distances, then a sort, gives)."""
+def _nearest_slots(pos, sample_pos, cand, kk, kr):
+    """Per row ``i`` of `cand` ``(m, width)`` (sample slots, -1: none), the ``min(kk, kr[i])``
+    slots whose samples (`sample_pos` by slot) are nearest to `pos` ``(m, 3)`` -- squared
+    distances in float64 summed x, y, z in that order, ties to the earlier slot -- sorted
+    ascending, -1 padded to `kk` columns (where a row has fewer candidates too: what a stable
+    argsort of the distances, then a sort, gives)."""
     m, width = cand.shape
     out = np.full((m, kk), -1, np.int64)
     d2 = np.empty(width, np.float64)
@@ -1070,7 +1076,7 @@ def _nearest_slots(pos, sample_pos, cand, kk):
                 dy = pos[i, 1] - sample_pos[c, 1]
                 dz = pos[i, 2] - sample_pos[c, 2]
                 d2[j] = dx * dx + dy * dy + dz * dz
-        for t in range(kk):
+        for t in range(min(kk, kr[i])):
             best = -1
             for j in range(width):
                 if not taken[j] and (best < 0 or d2[j] < d2[best]):
@@ -1079,6 +1085,161 @@ def _nearest_slots(pos, sample_pos, cand, kk):
             out[i, t] = cand[i, best] if d2[best] < np.inf else -1
         out[i].sort()
     return out
+
+
+LOCAL_CHOICES = (3, 4, 5, 6, 8, 12, 16)
+
+
+def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: float) -> np.ndarray:
+    """The local meets' size per cluster (``local_budget``), chosen from the samples themselves by
+    leave-one-out: for each sample, the meet of the ``k`` samples of its cluster nearest to it
+    (itself left out) is the cut a later point there would start from, and the nodes of that meet
+    strictly below a node of the sample's own (needed) cut are the nodes it would have over-split
+    (`_loo_over_split`). Each cluster takes the smallest ``k`` of `LOCAL_CHOICES` (up to
+    `k_max`) whose over-split, averaged over its samples, is at most `budget`; `k_max` where none
+    is. Clusters vary: a smooth one can start its points from two or three samples' meets, one
+    with an edge across it needs all of them. No node is evaluated.
+
+    **Arguments:** `sample_pos` (s, 3); `scl` (s,) each sample's cluster (index into the rows of
+    `table`, the sample slots of every cluster, -1 padded); `sample_cut` (s, w) the samples' cuts.
+    **Returns:** `(clusters,)` int64.
+    """
+    ns = len(scl)
+    choices = [c for c in LOCAL_CHOICES if c < k_max] + [k_max]
+    kc = np.full(len(table), k_max, np.int64)
+    if ns == 0:
+        return kc
+    pre, end = _preorder(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+                         np.asarray(tree.roots, np.int32), int(tree.num_nodes))
+    cand = table[scl]
+    cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
+    cuts = np.ascontiguousarray(sample_cut, np.int32)
+    n_per = np.bincount(scl, minlength=len(table)).astype(np.float64)
+    chosen = np.zeros(len(table), bool)
+    for k in choices[:-1]:
+        near = _nearest_slots(sample_pos, sample_pos, cand, k, np.full(ns, k, np.int64))
+        over = _loo_over_split(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+                               np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts, near,
+                               pre, end)
+        mean = np.bincount(scl, over, minlength=len(table)) / np.maximum(n_per, 1)
+        ok = ~chosen & (mean <= budget) & (n_per > 1)
+        kc[ok] = k
+        chosen |= ok
+        if chosen.all():
+            break
+    return kc
+
+
+@njit
+def _preorder(left, right, roots, num_nodes):
+    """Pre-order numbers of the forest's nodes (`pre`) and the end of each node's subtree
+    (`end`): ``b`` lies in the subtree of ``a`` exactly when ``pre[a] <= pre[b] < end[a]``."""
+    pre = np.full(num_nodes, -1, np.int64)
+    seq = np.empty(num_nodes, np.int64)
+    stack = np.empty(num_nodes + 1, np.int64)
+    t = 0
+    for r in roots[::-1]:
+        stack[t] = r
+        t += 1
+    c = 0
+    while t > 0:
+        t -= 1
+        nd = stack[t]
+        pre[nd] = c
+        seq[c] = nd
+        c += 1
+        if left[nd] >= 0:
+            stack[t] = right[nd]
+            stack[t + 1] = left[nd]
+            t += 2
+    size = np.ones(num_nodes, np.int64)
+    for i in range(c - 1, -1, -1):
+        nd = seq[i]
+        if left[nd] >= 0:
+            size[nd] += size[left[nd]] + size[right[nd]]
+    return pre, pre + size
+
+
+@njit
+def _loo_over_split(left, right, roots, num_nodes, cuts, members, pre, end):
+    """Per row ``g`` of `members` ``(s, k)`` (rows of `cuts`, -1: none): the meet of those cuts
+    (as `_meet_rows` with quorum 1) and how many of its nodes lie strictly below a node of
+    ``cuts[g]`` (the cut of the sample left out). **Returns:** `(s,)` int64 (0 for an empty
+    row)."""
+    groups, k = members.shape
+    w = cuts.shape[1]
+    mark = np.zeros(num_nodes, np.int32)
+    meet = np.empty(max(w, len(roots)), np.int32)
+    stack_node = np.empty(num_nodes + len(roots), np.int32)
+    stack_split = np.empty(num_nodes + len(roots), np.int64)
+    own_pre = np.empty(w, np.int64)
+    own_end = np.empty(w, np.int64)
+    res = np.zeros(groups, np.int64)
+    for g in range(groups):
+        m = 0
+        for j in range(k):
+            row = members[g, j]
+            if row < 0:
+                continue
+            m += 1
+            for c in range(w):
+                nd = cuts[row, c]
+                if nd >= 0:
+                    mark[nd] += 1
+        if m == 0:
+            continue
+        top = 0
+        for i in range(len(roots) - 1, -1, -1):
+            stack_node[top] = roots[i]
+            stack_split[top] = m
+            top += 1
+        n_out = 0
+        while top > 0:
+            top -= 1
+            nd = stack_node[top]
+            sp = stack_split[top] - mark[nd]
+            if sp < m or left[nd] < 0:  # not split by every member: a node of the meet
+                if n_out < len(meet):
+                    meet[n_out] = nd
+                    n_out += 1
+            else:
+                stack_node[top] = right[nd]
+                stack_split[top] = sp
+                stack_node[top + 1] = left[nd]
+                stack_split[top + 1] = sp
+                top += 2
+        for j in range(k):
+            row = members[g, j]
+            if row < 0:
+                continue
+            for c in range(w):
+                nd = cuts[row, c]
+                if nd >= 0:
+                    mark[nd] = 0
+        # the left-out sample's cut as sorted disjoint pre-order intervals
+        c2 = 0
+        for c in range(w):
+            nd = cuts[g, c]
+            if nd >= 0:
+                own_pre[c2] = pre[nd]
+                c2 += 1
+        order = np.argsort(own_pre[:c2])
+        sp_ = own_pre[:c2][order]
+        for i in range(c2):
+            own_end[i] = 0
+        for c in range(w):
+            nd = cuts[g, c]
+            if nd >= 0:
+                i = np.searchsorted(sp_, pre[nd])
+                own_end[i] = end[nd]
+        cnt = 0
+        for t in range(n_out):
+            p = pre[meet[t]]
+            i = np.searchsorted(sp_, p, side="right") - 1
+            if i >= 0 and sp_[i] < p and p < own_end[i]:
+                cnt += 1
+        res[g] = cnt
+    return res
 
 
 def _spread_rank(rank, size, cluster, k) -> np.ndarray:
@@ -1122,7 +1283,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    split_fraction: float | None = None, quorum: float | None = None,
                    local: int | None = None, threshold_scale: float | None = None,
                    sample_share: float | None = None, prune: bool | None = None,
-                   over_split: bool = True,
+                   local_budget: float | None = None, over_split: bool = True,
                    return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
@@ -1148,11 +1309,20 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `local` (``coarsen="refine"``): ``k > 0`` (default 8, `DEFAULT_LOCAL`): every later point
       starts from the meet of the `k` samples of its cluster nearest to it in space
       (`_local_meets`; all earlier waves are samples); 0: from the meet of all of them.
+    - `local_budget` (``coarsen="refine"`` with ``local=k > 0``; default `DEFAULT_LOCAL_BUDGET`;
+      None: every cluster uses `k`): every cluster picks how many samples its later points' meets
+      take, the smallest of `LOCAL_CHOICES` up to `k` whose *leave-one-out* over-split -- each
+      sample's own cut against the meet of the samples nearest to it, itself left out
+      (`_local_sizes`) -- averages at most this many nodes over the cluster's samples. A fixed
+      `k` is a compromise between scenes: the conference room's savings need meets of 4
+      samples, the hall's over-split meets of 8 (measured below); the budget lets each cluster
+      find its own. No node is evaluated for it; ``stats["local_k_mean"]`` is the mean over the
+      later points.
     - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
       ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
     - `sample_share` (in (0, 1], default None: every cluster's first wave is ``waves[0]``
       points): the first wave of a cluster of ``s`` points is ``ceil(sample_share * s)`` points,
-      at least `local` (or the whole cluster) and at most ``waves[0]``; small clusters then pay
+      at least `local` (4 with a `local_budget`; or the whole cluster) and at most ``waves[0]``; small clusters then pay
       fewer full searches. Measured on the conference room at 640x480 (defaults otherwise, without
       pruning):
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
@@ -1284,6 +1454,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     nloc = DEFAULT_LOCAL if local is None else int(local)
     share = DEFAULT_SAMPLE_SHARE if sample_share is None else float(sample_share)
     prune = DEFAULT_PRUNE if prune is None else bool(prune)
+    budget = DEFAULT_LOCAL_BUDGET if local_budget is None else float(local_budget)
+    if budget is not None and not budget >= 0:
+        raise ValueError(f"local_budget: must be a non-negative number, got {local_budget!r}")
     if share is not None and not 0.0 < share <= 1.0:
         raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
     if nloc < 0:
@@ -1309,7 +1482,10 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         csize = clustering.size[clustering.cluster]
         first = sizes[0]
         if share is not None:  # the first wave sized per cluster
-            first = np.clip(np.ceil(share * csize), min(nloc or 1, sizes[0]), sizes[0]).astype(np.int64)
+            # at least the samples a later point's meet takes (with a budget: 4, the meets it
+            # measured on the conference room; a cluster with fewer samples uses all of them)
+            floor = min(LOCAL_CHOICES[1], nloc) if budget is not None and nloc else (nloc or 1)
+            first = np.clip(np.ceil(share * csize), min(floor, sizes[0]), sizes[0]).astype(np.int64)
         if spread and clustering.num_clusters:
             rank = _spread_rank(rank, csize, clustering.cluster, first)
             # every later wave of samples spread over the points the earlier waves left
@@ -1358,8 +1534,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         start_cuts, start_of = cuts, clustering.cluster
         if nloc and coarsen == "refine" and w > 0 and len(idx):
             tc = time.perf_counter()
-            rows, grp = _local_meets(tree, points.position, clustering.cluster, idx, samples,
-                                     sample_cut, nloc, q)
+            rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, idx, samples,
+                                         sample_cut, nloc, q, budget=budget)
+            stats["local_k_mean"] = float(kp.mean())
             start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
                                      np.zeros(len(rows), np.int32))
             start_of = np.zeros(n, np.int64)
@@ -1444,7 +1621,8 @@ def render_spatial(ctx):
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
-    `quorum`, `local`, `threshold_scale`, `sample_share`, `prune` (see `spatial_search`),
+    `quorum`, `local`, `local_budget`, `threshold_scale`, `sample_share`, `prune` (see
+    `spatial_search`),
     `split_fraction`,
     `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
     `over_split_all`, every cut node whose parent met the criterion).
@@ -1474,6 +1652,7 @@ def render_spatial(ctx):
                          quorum=opts.get("quorum"), local=opts.get("local"),
                          threshold_scale=opts.get("threshold_scale"),
                          sample_share=opts.get("sample_share"), prune=opts.get("prune"),
+                         local_budget=opts.get("local_budget"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
     cl = res.clustering
@@ -1493,14 +1672,16 @@ def render_spatial(ctx):
 
 # Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
 # searched from the representative's cut at 1.5 times the threshold; every later point starts
-# from the meet of its 8 nearest samples, each sample's cut pruned to the cut it needed first
-# (`prune`): the finest local meet that keeps the temple, the conference room and the hall under
-# 2.5 over-split nodes a pixel at 640x480 (the hall needs 8 samples; the conference room's
-# paper-level savings would need 4).
+# from the meet of its nearest samples, each sample's cut pruned to the cut it needed first
+# (`prune`). How many samples a meet takes (at most 8) is chosen per cluster by leave-one-out
+# (`local_budget` 1.5 nodes), and a cluster's first wave is an eighth of its points (4 to 16):
+# the hall's over-split needs meets of 8 samples, the conference room's savings meets of 4, and
+# no fixed number serves both (measured in `spatial_search`).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
-DEFAULT_SAMPLE_SHARE = None
+DEFAULT_SAMPLE_SHARE = 0.125
 DEFAULT_PRUNE = True
+DEFAULT_LOCAL_BUDGET = 1.5

@@ -367,7 +367,8 @@ def test_spread_rank_takes_evenly_spaced_points_first():
 
 
 def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
-    from jaxcuts._spatial import DEFAULT_PRUNE, _needed_cuts, meet_of_cuts, node_bounds_at
+    from jaxcuts._spatial import (DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET, DEFAULT_PRUNE,
+                                  DEFAULT_SAMPLE_SHARE, _needed_cuts, meet_of_cuts, node_bounds_at)
 
     scene, pts, tree, _, res = small_run
     first = res.wave == 0
@@ -385,11 +386,16 @@ def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
     for j, k in enumerate(uc[::4]):
         want = sorted(int(x) for x in meet[4 * j] if x >= 0)
         assert sorted(int(x) for x in later_cut.cut[k] if x >= 0) == want
-    # the representative is in the first wave; with spread waves of 16, every point of a cluster
-    # of at most 16 points is in it
+    # the representative is in the first wave; its size per cluster: `waves[0]` = 16 points, or
+    # with a `sample_share` that share of the cluster, at least 4 (a budget) or `local`
     assert np.all(res.wave[res.clustering.representative] == 0)
-    small = res.clustering.size[res.cluster] <= 16
-    assert np.all(res.wave[small] == 0) and np.any(res.wave == 1)
+    size = res.clustering.size
+    want = np.minimum(size, 16)
+    if DEFAULT_SAMPLE_SHARE is not None:
+        floor = 4 if DEFAULT_LOCAL_BUDGET is not None else DEFAULT_LOCAL
+        want = np.minimum(size, np.clip(np.ceil(DEFAULT_SAMPLE_SHARE * size), floor, 16))
+    np.testing.assert_array_equal(np.bincount(res.cluster[first], minlength=len(size)), want)
+    assert np.any(res.wave == 1)
 
 
 @pytest.mark.parametrize("quorum", [0.5, 0.75])
@@ -425,7 +431,8 @@ def test_local_meets_are_the_meets_of_the_nearest_samples(small_run):
     samples = np.nonzero(res.wave == 0)[0]
     later = np.nonzero(res.wave == 1)[0]
     k = 3
-    rows, group = _local_meets(tree, pts.position, res.cluster, later, samples, res.cut[samples], k)
+    rows, group, kp = _local_meets(tree, pts.position, res.cluster, later, samples, res.cut[samples], k)
+    assert np.all(kp == k)
     assert group.shape == later.shape and rows.shape[0] == group.max() + 1
     rng = np.random.default_rng(1)
     for i in rng.choice(len(later), size=min(25, len(later)), replace=False):
@@ -596,3 +603,56 @@ def test_later_waves_of_samples_are_spread_over_the_cluster(small_run):
     # the four of the second wave split what is left in four even parts, not its first four
     left = [r for r in range(size) if r not in first]
     assert second == [left[j * len(left) // 4] for j in range(4)]
+
+
+def test_leave_one_out_over_split_and_local_sizes(small_run):
+    """`_loo_over_split` counts the nodes of the meet of the other samples' cuts strictly below
+    the left-out sample's cut (a plain parent walk as the reference); `_local_sizes` gives each
+    cluster the smallest choice within the budget; `local_budget` runs end to end."""
+    from jaxcuts._spatial import (LOCAL_CHOICES, _group_rows, _local_sizes, _loo_over_split,
+                                  _preorder, meet_of_cuts, spatial_search)
+
+    scene, pts, tree, vis, res = small_run
+    left, right = np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32)
+    roots, nn = np.asarray(tree.roots, np.int32), int(tree.num_nodes)
+    parent = np.asarray(tree.parent)
+    pre, end = _preorder(left, right, roots, nn)
+    rng = np.random.default_rng(3)
+    for a, b in rng.integers(0, nn, size=(200, 2)):
+        anc, up = set(), b
+        while up >= 0:
+            anc.add(int(up))
+            up = parent[up]
+        assert (pre[a] <= pre[b] < end[a]) == (int(a) in anc)
+    samples = np.nonzero(res.wave == 0)[0]
+    cuts = np.ascontiguousarray(res.cut[samples], np.int32)
+    members = np.stack([rng.permutation(len(samples))[:3] for _ in range(40)])
+    members[::5, 2] = -1
+    own = rng.integers(0, len(samples), 40)
+    got = _loo_over_split(left, right, roots, nn, cuts[np.r_[own, np.arange(len(samples))]],
+                          np.where(members >= 0, members + 40, -1), pre, end)
+    for g in range(40):
+        mem = members[g][members[g] >= 0]
+        meet = meet_of_cuts(tree, cuts[mem], np.zeros(len(mem), int), 1)[0]
+        mine = set(int(x) for x in cuts[own[g]] if x >= 0)
+        want = 0
+        for nd in meet[meet >= 0]:
+            up = parent[nd]
+            while up >= 0 and int(up) not in mine:
+                up = parent[up]
+            want += up >= 0
+        assert got[g] == want
+    # sizes: with an infinite budget the smallest choice, with a negative one... (none fits)
+    uc, scl = np.unique(res.cluster[samples], return_inverse=True)
+    table = _group_rows(scl, len(uc))
+    pos = pts.position[samples].astype(np.float64)
+    many = np.bincount(scl) > 1
+    k_inf = _local_sizes(tree, pos, scl, table, res.cut[samples], 8, np.inf)
+    assert np.all(k_inf[many] == LOCAL_CHOICES[0]) and np.all(k_inf[~many] == 8)
+    assert np.all(_local_sizes(tree, pos, scl, table, res.cut[samples], 8, -1.0) == 8)
+    run = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, local_budget=1.0)
+    assert np.all(run.start_size > 0) and np.isfinite(run.radiance).all()
+    with pytest.raises(ValueError, match="local_budget"):
+        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                       grid_res=6, local_budget=-1.0)
