@@ -733,21 +733,24 @@ def _group_rows(group, groups: int) -> np.ndarray:
     return rows
 
 
-def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float) -> np.ndarray:
+def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
+           packed: bool = False) -> np.ndarray:
     """`meet_of_cuts` of the groups given as rows of `members` ``(groups, k)`` (row indices of
-    `cuts`, -1: none), by `_meet_rows`; rows sorted by node id, packed, -1 padded."""
+    `cuts`, -1: none), by `_meet_rows`; rows sorted by node id, packed, -1 padded. `packed`: the
+    rows of `cuts` hold their nodes first, then only -1 (each row is read up to its first -1, not
+    over the width of the widest cut: a third of the conference room's later-wave set-up)."""
     cuts = np.ascontiguousarray(cuts, np.int32)
     members = np.ascontiguousarray(members, np.int64)
     out, size, bad = _meet_rows(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
                                 np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts,
-                                members, float(quorum))
+                                members, float(quorum), bool(packed))
     if bad:
         raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
     return out[:, :max(int(size.max()) if len(size) else 0, 1)]
 
 
 @njit
-def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
+def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
     their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots
     carries ``split = split(parent) - in(node)`` and stops at the nodes split by fewer than
@@ -775,6 +778,8 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
                 nd = cuts[row, c]
                 if nd >= 0:
                     mark[nd] += 1
+                elif packed:
+                    break
         need = max(1, int(math.ceil(quorum * m - 1e-9)))
         top = 0
         for i in range(len(roots) - 1, -1, -1):
@@ -810,6 +815,8 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum):
                 nd = cuts[row, c]
                 if nd >= 0:
                     mark[nd] = 0
+                elif packed:
+                    break
     return out, size, bad
 
 
@@ -1050,7 +1057,7 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     near = _nearest_slots(pos[later], pos[samples], cand, kk, kc[row])
     uniq, group = np.unique(near, axis=0, return_inverse=True)
     group = group.reshape(-1)
-    rows = _meets(tree, sample_cut, uniq, quorum)
+    rows = _meets(tree, sample_cut, uniq, quorum, packed=True)
     return rows, group, kc[row]
 
 
@@ -1109,8 +1116,6 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     kc = np.full(len(table), k_max, np.int64)
     if ns == 0:
         return kc
-    pre, end = _preorder(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
-                         np.asarray(tree.roots, np.int32), int(tree.num_nodes))
     cand = table[scl]
     cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
     cuts = np.ascontiguousarray(sample_cut, np.int32)
@@ -1119,8 +1124,7 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     for k in choices[:-1]:
         near = _nearest_slots(sample_pos, sample_pos, cand, k, np.full(ns, k, np.int64))
         over = _loo_over_split(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
-                               np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts, near,
-                               pre, end)
+                               np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts, near)
         mean = np.bincount(scl, over, minlength=len(table)) / np.maximum(n_per, 1)
         ok = ~chosen & (mean <= budget) & (n_per > 1)
         kc[ok] = k
@@ -1131,49 +1135,19 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
 
 
 @njit
-def _preorder(left, right, roots, num_nodes):
-    """Pre-order numbers of the forest's nodes (`pre`) and the end of each node's subtree
-    (`end`): ``b`` lies in the subtree of ``a`` exactly when ``pre[a] <= pre[b] < end[a]``."""
-    pre = np.full(num_nodes, -1, np.int64)
-    seq = np.empty(num_nodes, np.int64)
-    stack = np.empty(num_nodes + 1, np.int64)
-    t = 0
-    for r in roots[::-1]:
-        stack[t] = r
-        t += 1
-    c = 0
-    while t > 0:
-        t -= 1
-        nd = stack[t]
-        pre[nd] = c
-        seq[c] = nd
-        c += 1
-        if left[nd] >= 0:
-            stack[t] = right[nd]
-            stack[t + 1] = left[nd]
-            t += 2
-    size = np.ones(num_nodes, np.int64)
-    for i in range(c - 1, -1, -1):
-        nd = seq[i]
-        if left[nd] >= 0:
-            size[nd] += size[left[nd]] + size[right[nd]]
-    return pre, pre + size
-
-
-@njit
-def _loo_over_split(left, right, roots, num_nodes, cuts, members, pre, end):
+def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     """Per row ``g`` of `members` ``(s, k)`` (rows of `cuts`, -1: none): the meet of those cuts
     (as `_meet_rows` with quorum 1) and how many of its nodes lie strictly below a node of
-    ``cuts[g]`` (the cut of the sample left out). **Returns:** `(s,)` int64 (0 for an empty
-    row)."""
+    ``cuts[g]`` (the cut of the sample left out), found on the meet's own top-down walk: a node
+    is strictly below that cut when the walk passed through one of its nodes. The rows of `cuts`
+    are packed (nodes first, then -1). **Returns:** `(s,)` int64 (0 for an empty row)."""
     groups, k = members.shape
     w = cuts.shape[1]
     mark = np.zeros(num_nodes, np.int32)
-    meet = np.empty(max(w, len(roots)), np.int32)
+    own = np.full(num_nodes, -1, np.int64)  # row of the left-out cut holding the node
     stack_node = np.empty(num_nodes + len(roots), np.int32)
     stack_split = np.empty(num_nodes + len(roots), np.int64)
-    own_pre = np.empty(w, np.int64)
-    own_end = np.empty(w, np.int64)
+    stack_below = np.empty(num_nodes + len(roots), np.bool_)
     res = np.zeros(groups, np.int64)
     for g in range(groups):
         m = 0
@@ -1184,61 +1158,49 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members, pre, end):
             m += 1
             for c in range(w):
                 nd = cuts[row, c]
-                if nd >= 0:
-                    mark[nd] += 1
+                if nd < 0:
+                    break
+                mark[nd] += 1
         if m == 0:
             continue
+        for c in range(w):
+            nd = cuts[g, c]
+            if nd < 0:
+                break
+            own[nd] = g
         top = 0
         for i in range(len(roots) - 1, -1, -1):
             stack_node[top] = roots[i]
             stack_split[top] = m
+            stack_below[top] = False
             top += 1
-        n_out = 0
+        cnt = 0
         while top > 0:
             top -= 1
             nd = stack_node[top]
+            below = stack_below[top]
             sp = stack_split[top] - mark[nd]
             if sp < m or left[nd] < 0:  # not split by every member: a node of the meet
-                if n_out < len(meet):
-                    meet[n_out] = nd
-                    n_out += 1
+                cnt += below
             else:
+                below = below or own[nd] == g
                 stack_node[top] = right[nd]
                 stack_split[top] = sp
+                stack_below[top] = below
                 stack_node[top + 1] = left[nd]
                 stack_split[top + 1] = sp
+                stack_below[top + 1] = below
                 top += 2
+        res[g] = cnt
         for j in range(k):
             row = members[g, j]
             if row < 0:
                 continue
             for c in range(w):
                 nd = cuts[row, c]
-                if nd >= 0:
-                    mark[nd] = 0
-        # the left-out sample's cut as sorted disjoint pre-order intervals
-        c2 = 0
-        for c in range(w):
-            nd = cuts[g, c]
-            if nd >= 0:
-                own_pre[c2] = pre[nd]
-                c2 += 1
-        order = np.argsort(own_pre[:c2])
-        sp_ = own_pre[:c2][order]
-        for i in range(c2):
-            own_end[i] = 0
-        for c in range(w):
-            nd = cuts[g, c]
-            if nd >= 0:
-                i = np.searchsorted(sp_, pre[nd])
-                own_end[i] = end[nd]
-        cnt = 0
-        for t in range(n_out):
-            p = pre[meet[t]]
-            i = np.searchsorted(sp_, p, side="right") - 1
-            if i >= 0 and sp_[i] < p and p < own_end[i]:
-                cnt += 1
-        res[g] = cnt
+                if nd < 0:
+                    break
+                mark[nd] = 0
     return res
 
 
@@ -1309,21 +1271,22 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `local` (``coarsen="refine"``): ``k > 0`` (default 8, `DEFAULT_LOCAL`): every later point
       starts from the meet of the `k` samples of its cluster nearest to it in space
       (`_local_meets`; all earlier waves are samples); 0: from the meet of all of them.
-    - `local_budget` (``coarsen="refine"`` with ``local=k > 0``; default `DEFAULT_LOCAL_BUDGET`;
-      None: every cluster uses `k`): every cluster picks how many samples its later points' meets
+    - `local_budget` (``coarsen="refine"`` with ``local=k > 0``; default 1.5,
+      `DEFAULT_LOCAL_BUDGET`): every cluster picks how many samples its later points' meets
       take, the smallest of `LOCAL_CHOICES` up to `k` whose *leave-one-out* over-split -- each
       sample's own cut against the meet of the samples nearest to it, itself left out
-      (`_local_sizes`) -- averages at most this many nodes over the cluster's samples. A fixed
+      (`_local_sizes`) -- averages at most this many nodes over the cluster's samples (0: off,
+      every cluster uses `k`; ``sample_share=1`` likewise gives every cluster 16 samples). A fixed
       `k` is a compromise between scenes: the conference room's savings need meets of 4
       samples, the hall's over-split meets of 8 (measured below); the budget lets each cluster
       find its own. No node is evaluated for it; ``stats["local_k_mean"]`` is the mean over the
       later points.
     - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
       ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
-    - `sample_share` (in (0, 1], default None: every cluster's first wave is ``waves[0]``
-      points): the first wave of a cluster of ``s`` points is ``ceil(sample_share * s)`` points,
-      at least `local` (4 with a `local_budget`; or the whole cluster) and at most ``waves[0]``; small clusters then pay
-      fewer full searches. Measured on the conference room at 640x480 (defaults otherwise, without
+    - `sample_share` (in (0, 1], default 0.125, `DEFAULT_SAMPLE_SHARE`; 1: every cluster's first
+      wave is ``waves[0]`` points): the first wave of a cluster of ``s`` points is
+      ``ceil(sample_share * s)`` points, at least `local` (4 with a `local_budget`; or the whole
+      cluster) and at most ``waves[0]``; small clusters then pay fewer full searches. Measured on the conference room at 640x480 (defaults otherwise, without
       pruning):
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
@@ -1333,8 +1296,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       pairs of its cut whose parent already meets its criterion at the end are merged back, level
       by level. The parents are evaluated at the sample only where the children's bounds leave
       room; those above the cut it started from are new evaluations (counted in its
-      `search_steps` and in `SpatialResult.prune_steps`). Without it the over-split nodes of the representative's coarsened cut pass into
-      every meet made from the samples, and so into every later point.
+      `search_steps` and in `SpatialResult.prune_steps`). Without it the over-split nodes of the
+      representative's coarsened cut pass into every meet made from the samples, and so into
+      every later point.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
@@ -1457,6 +1421,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     budget = DEFAULT_LOCAL_BUDGET if local_budget is None else float(local_budget)
     if budget is not None and not budget >= 0:
         raise ValueError(f"local_budget: must be a non-negative number, got {local_budget!r}")
+    budget = budget or None  # 0: off
     if share is not None and not 0.0 < share <= 1.0:
         raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
     if nloc < 0:

@@ -610,27 +610,20 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
     the left-out sample's cut (a plain parent walk as the reference); `_local_sizes` gives each
     cluster the smallest choice within the budget; `local_budget` runs end to end."""
     from jaxcuts._spatial import (LOCAL_CHOICES, _group_rows, _local_sizes, _loo_over_split,
-                                  _preorder, meet_of_cuts, spatial_search)
+                                  meet_of_cuts, spatial_search)
 
     scene, pts, tree, vis, res = small_run
     left, right = np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32)
     roots, nn = np.asarray(tree.roots, np.int32), int(tree.num_nodes)
     parent = np.asarray(tree.parent)
-    pre, end = _preorder(left, right, roots, nn)
     rng = np.random.default_rng(3)
-    for a, b in rng.integers(0, nn, size=(200, 2)):
-        anc, up = set(), b
-        while up >= 0:
-            anc.add(int(up))
-            up = parent[up]
-        assert (pre[a] <= pre[b] < end[a]) == (int(a) in anc)
     samples = np.nonzero(res.wave == 0)[0]
     cuts = np.ascontiguousarray(res.cut[samples], np.int32)
     members = np.stack([rng.permutation(len(samples))[:3] for _ in range(40)])
     members[::5, 2] = -1
     own = rng.integers(0, len(samples), 40)
     got = _loo_over_split(left, right, roots, nn, cuts[np.r_[own, np.arange(len(samples))]],
-                          np.where(members >= 0, members + 40, -1), pre, end)
+                          np.where(members >= 0, members + 40, -1))
     for g in range(40):
         mem = members[g][members[g] >= 0]
         meet = meet_of_cuts(tree, cuts[mem], np.zeros(len(mem), int), 1)[0]
