@@ -1037,10 +1037,11 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
 
     **Arguments:** `position` (n, 3) of all points; `cluster` (n,) their clusters; `later` (m,)
     the points to start; `samples` (s,) the points already searched, `sample_cut` (s, w) their
-    final cuts. **Returns:** ``(rows, group, k)``: the distinct meets `(g, w')` (packed, -1 padded),
-    the row of each later point `(m,)` and the number of samples its meet was asked for `(m,)`. Points with the same `k` nearest samples share a row; a
-    cluster with fewer than `k` samples uses all of them. No node is evaluated. With a `budget`
-    every cluster has its own ``k <= k`` (`_local_sizes`).
+    final cuts (packed rows). **Returns:** ``(rows, group, k)``: the distinct meets `(g, w')`
+    (packed, -1 padded), the row of each later point `(m,)` and the number of samples its meet
+    was asked for `(m,)`. Points with the same nearest samples share a row; a cluster with fewer
+    samples than asked uses all of them. No node is evaluated. With a `budget` every cluster asks
+    for its own number, at most `k` (`_local_sizes`).
     """
     pos = np.asarray(position, np.float64)
     uc, scl = np.unique(np.asarray(cluster, np.int64)[samples], return_inverse=True)
@@ -1104,8 +1105,8 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     strictly below a node of the sample's own (needed) cut are the nodes it would have over-split
     (`_loo_over_split`). Each cluster takes the smallest ``k`` of `LOCAL_CHOICES` (up to
     `k_max`) whose over-split, averaged over its samples, is at most `budget`; `k_max` where none
-    is. Clusters vary: a smooth one can start its points from two or three samples' meets, one
-    with an edge across it needs all of them. No node is evaluated.
+    is. Clusters vary: a smooth one can start its points from the meet of three or four samples,
+    one with an edge across it needs more. No node is evaluated.
 
     **Arguments:** `sample_pos` (s, 3); `scl` (s,) each sample's cluster (index into the rows of
     `table`, the sample slots of every cluster, -1 padded); `sample_cut` (s, w) the samples' cuts.
@@ -1635,13 +1636,12 @@ def render_spatial(ctx):
     return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, labels=("cluster",))
 
 
-# Defaults chosen by measurement (see `spatial_search`): 16 samples spread over each cluster,
-# searched from the representative's cut at 1.5 times the threshold; every later point starts
-# from the meet of its nearest samples, each sample's cut pruned to the cut it needed first
-# (`prune`). How many samples a meet takes (at most 8) is chosen per cluster by leave-one-out
-# (`local_budget` 1.5 nodes), and a cluster's first wave is an eighth of its points (4 to 16):
-# the hall's over-split needs meets of 8 samples, the conference room's savings meets of 4, and
-# no fixed number serves both (measured in `spatial_search`).
+# Defaults chosen by measurement (see `spatial_search`): an eighth of each cluster's points (4 to
+# 16) as samples spread over it, searched from the representative's cut at 1.5 times the
+# threshold; every later point starts from the meet of its nearest samples, each sample's cut
+# pruned to the cut it needed first (`prune`). How many samples a meet takes (at most 8) is
+# chosen per cluster by leave-one-out (`local_budget` 1.5 nodes): the hall's over-split needs
+# meets of 8 samples, the conference room's savings meets of 4, and no fixed number serves both.
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
