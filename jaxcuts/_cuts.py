@@ -517,9 +517,9 @@ def _scratch(name: str, shape, dtype, fill=None) -> np.ndarray:
     The initial frontier of every chunk of points (`search_points`: its rows, bounds, estimates
     and visibility, up to ``CHUNK_SLOTS`` slots, 84 MB, and its pairs' kernel outputs and shadow
     rays, 132 MB more) lives only until the chunk's points are in the pools, so one buffer serves
-    every chunk and every later `search`. Fresh arrays of that size
-    cost a page fault per page on first touch, and on a fragmented machine a stall while the
-    kernel compacts memory for the huge pages numpy asks for: freshly allocated, the initial
+    every chunk and every later `search`. Fresh arrays of that size cost a page fault per page
+    on first touch, and on a fragmented machine a stall while the kernel compacts memory for the
+    huge pages numpy asks for: freshly allocated, the initial
     frontiers took 9.4 % of a warm spatial render of the temple at 640x480 (many short `search`
     calls), the same writes into a warm buffer a fraction of that.
     """

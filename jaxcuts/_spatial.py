@@ -750,6 +750,29 @@ def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
 
 
 @njit
+def _mark_group(mark, cuts, members, g, on, packed):
+    """Count (``on``) or clear the nodes of the cuts of group `g` -- the rows ``members[g]`` of
+    `cuts`, -1: none -- in `mark` (``mark[node]``: how many of them hold it); with `packed` each
+    row is read up to its first -1. **Returns:** the number of cuts in the group."""
+    m = 0
+    for j in range(members.shape[1]):
+        row = members[g, j]
+        if row < 0:
+            continue
+        m += 1
+        for c in range(cuts.shape[1]):
+            nd = cuts[row, c]
+            if nd >= 0:
+                if on:
+                    mark[nd] += 1
+                else:
+                    mark[nd] = 0
+            elif packed:
+                break
+    return m
+
+
+@njit
 def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
     their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots
@@ -759,7 +782,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     of a group has at most as many nodes as its smallest cut, so rows of `cuts`'s width hold it.
     **Returns:** ``(out (groups, w) int32 sorted rows, size (groups,), bad)``; `bad`: a leaf was
     split (the cuts are not valid)."""
-    groups, k = members.shape
+    groups = members.shape[0]
     w = cuts.shape[1]
     mark = np.zeros(num_nodes, np.int32)
     out = np.full((groups, max(w, len(roots))), -1, np.int32)
@@ -768,18 +791,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     stack_split = np.empty(num_nodes + len(roots), np.int64)
     bad = False
     for g in range(groups):
-        m = 0
-        for j in range(k):
-            row = members[g, j]
-            if row < 0:
-                continue
-            m += 1
-            for c in range(w):
-                nd = cuts[row, c]
-                if nd >= 0:
-                    mark[nd] += 1
-                elif packed:
-                    break
+        m = _mark_group(mark, cuts, members, g, True, packed)
         need = max(1, int(math.ceil(quorum * m - 1e-9)))
         top = 0
         for i in range(len(roots) - 1, -1, -1):
@@ -807,16 +819,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
                 top += 2
         out[g, :n_out].sort()
         size[g] = n_out
-        for j in range(k):
-            row = members[g, j]
-            if row < 0:
-                continue
-            for c in range(w):
-                nd = cuts[row, c]
-                if nd >= 0:
-                    mark[nd] = 0
-                elif packed:
-                    break
+        _mark_group(mark, cuts, members, g, False, packed)
     return out, size, bad
 
 
@@ -1096,6 +1099,7 @@ def _nearest_slots(pos, sample_pos, cand, kk, kr):
 
 
 LOCAL_CHOICES = (3, 4, 5, 6, 8, 12, 16)
+BUDGET_MIN_SAMPLES = 4  # first-wave floor with a `local_budget` (the conference room's meets)
 
 
 def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: float) -> np.ndarray:
@@ -1120,12 +1124,13 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     cand = table[scl]
     cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
     cuts = np.ascontiguousarray(sample_cut, np.int32)
+    walk = (np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+            np.asarray(tree.roots, np.int32), int(tree.num_nodes))
     n_per = np.bincount(scl, minlength=len(table)).astype(np.float64)
     chosen = np.zeros(len(table), bool)
     for k in choices[:-1]:
         near = _nearest_slots(sample_pos, sample_pos, cand, k, np.full(ns, k, np.int64))
-        over = _loo_over_split(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
-                               np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts, near)
+        over = _loo_over_split(*walk, cuts, near)
         mean = np.bincount(scl, over, minlength=len(table)) / np.maximum(n_per, 1)
         ok = ~chosen & (mean <= budget) & (n_per > 1)
         kc[ok] = k
@@ -1142,7 +1147,7 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     ``cuts[g]`` (the cut of the sample left out), found on the meet's own top-down walk: a node
     is strictly below that cut when the walk passed through one of its nodes. The rows of `cuts`
     are packed (nodes first, then -1). **Returns:** `(s,)` int64 (0 for an empty row)."""
-    groups, k = members.shape
+    groups = members.shape[0]
     w = cuts.shape[1]
     mark = np.zeros(num_nodes, np.int32)
     own = np.full(num_nodes, -1, np.int64)  # row of the left-out cut holding the node
@@ -1151,17 +1156,7 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     stack_below = np.empty(num_nodes + len(roots), np.bool_)
     res = np.zeros(groups, np.int64)
     for g in range(groups):
-        m = 0
-        for j in range(k):
-            row = members[g, j]
-            if row < 0:
-                continue
-            m += 1
-            for c in range(w):
-                nd = cuts[row, c]
-                if nd < 0:
-                    break
-                mark[nd] += 1
+        m = _mark_group(mark, cuts, members, g, True, True)
         if m == 0:
             continue
         for c in range(w):
@@ -1193,15 +1188,7 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
                 stack_below[top + 1] = below
                 top += 2
         res[g] = cnt
-        for j in range(k):
-            row = members[g, j]
-            if row < 0:
-                continue
-            for c in range(w):
-                nd = cuts[row, c]
-                if nd < 0:
-                    break
-                mark[nd] = 0
+        _mark_group(mark, cuts, members, g, False, True)
     return res
 
 
@@ -1287,8 +1274,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     - `sample_share` (in (0, 1], default 0.125, `DEFAULT_SAMPLE_SHARE`; 1: every cluster's first
       wave is ``waves[0]`` points): the first wave of a cluster of ``s`` points is
       ``ceil(sample_share * s)`` points, at least `local` (4 with a `local_budget`; or the whole
-      cluster) and at most ``waves[0]``; small clusters then pay fewer full searches. Measured on the conference room at 640x480 (defaults otherwise, without
-      pruning):
+      cluster) and at most ``waves[0]``; small clusters then pay fewer full searches. Measured
+      on the conference room at 640x480 (defaults otherwise, without pruning):
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
       later points start from coarser meets (294.1 steps each instead of 291.1).
@@ -1448,9 +1435,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         csize = clustering.size[clustering.cluster]
         first = sizes[0]
         if share is not None:  # the first wave sized per cluster
-            # at least the samples a later point's meet takes (with a budget: 4, the meets it
-            # measured on the conference room; a cluster with fewer samples uses all of them)
-            floor = min(LOCAL_CHOICES[1], nloc) if budget is not None and nloc else (nloc or 1)
+            # at least the samples a later point's meet takes (with a budget:
+            # `BUDGET_MIN_SAMPLES`; a cluster with fewer samples uses all of them)
+            floor = min(BUDGET_MIN_SAMPLES, nloc) if budget is not None and nloc else (nloc or 1)
             first = np.clip(np.ceil(share * csize), min(floor, sizes[0]), sizes[0]).astype(np.int64)
         if spread and clustering.num_clusters:
             rank = _spread_rank(rank, csize, clustering.cluster, first)
