@@ -733,6 +733,13 @@ def _group_rows(group, groups: int) -> np.ndarray:
     return rows
 
 
+def _walk_arrays(tree):
+    """The tree as the numba walks (`_meet_rows`, `_loo_over_split`) take it: ``(left, right,
+    roots, num_nodes)``."""
+    return (np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+            np.asarray(tree.roots, np.int32), int(tree.num_nodes))
+
+
 def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
            packed: bool = False) -> np.ndarray:
     """`meet_of_cuts` of the groups given as rows of `members` ``(groups, k)`` (row indices of
@@ -741,9 +748,7 @@ def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
     over the width of the widest cut: a third of the conference room's later-wave set-up)."""
     cuts = np.ascontiguousarray(cuts, np.int32)
     members = np.ascontiguousarray(members, np.int64)
-    out, size, bad = _meet_rows(np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
-                                np.asarray(tree.roots, np.int32), int(tree.num_nodes), cuts,
-                                members, float(quorum), bool(packed))
+    out, size, bad = _meet_rows(*_walk_arrays(tree), cuts, members, float(quorum), bool(packed))
     if bad:
         raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
     return out[:, :max(int(size.max()) if len(size) else 0, 1)]
@@ -773,6 +778,18 @@ def _mark_group(mark, cuts, members, g, on, packed):
 
 
 @njit
+def _push_roots(stack_node, stack_split, roots, m):
+    """Start a top-down walk of a group of `m` cuts: the roots on the stack (the first root on
+    top), each split by all `m`. **Returns:** the stack's size."""
+    top = 0
+    for i in range(len(roots) - 1, -1, -1):
+        stack_node[top] = roots[i]
+        stack_split[top] = m
+        top += 1
+    return top
+
+
+@njit
 def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
     their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots
@@ -793,11 +810,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     for g in range(groups):
         m = _mark_group(mark, cuts, members, g, True, packed)
         need = max(1, int(math.ceil(quorum * m - 1e-9)))
-        top = 0
-        for i in range(len(roots) - 1, -1, -1):
-            stack_node[top] = roots[i]
-            stack_split[top] = m
-            top += 1
+        top = _push_roots(stack_node, stack_split, roots, m)
         n_out = 0
         while top > 0:
             top -= 1
@@ -1124,8 +1137,7 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     cand = table[scl]
     cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
     cuts = np.ascontiguousarray(sample_cut, np.int32)
-    walk = (np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
-            np.asarray(tree.roots, np.int32), int(tree.num_nodes))
+    walk = _walk_arrays(tree)
     n_per = np.bincount(scl, minlength=len(table)).astype(np.float64)
     chosen = np.zeros(len(table), bool)
     for k in choices[:-1]:
@@ -1164,12 +1176,8 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
             if nd < 0:
                 break
             own[nd] = g
-        top = 0
-        for i in range(len(roots) - 1, -1, -1):
-            stack_node[top] = roots[i]
-            stack_split[top] = m
-            stack_below[top] = False
-            top += 1
+        top = _push_roots(stack_node, stack_split, roots, m)
+        stack_below[:top] = False
         cnt = 0
         while top > 0:
             top -= 1
