@@ -1223,6 +1223,63 @@ def _spread_rank(rank, size, cluster, k) -> np.ndarray:
     return out
 
 
+PILOT_SHARE = 1 / 16  # each of the two pilots of `over_split_target`: this share of the later points
+PILOT_MIN = 512  # ... and at least this many (a wave with fewer than 4 pilots' worth: no control)
+BUDGET_MAX_FACTOR = 8.0  # the controlled budget stays within [budget, 8 * budget]
+
+
+def _controlled_wave(run, idx, b0, target: float, over: np.ndarray, count: bool, stats: dict):
+    """The last wave's points searched in three parts, the meets' `local_budget` of the third
+    chosen from the over-split the first two measured (`over_split_target`).
+
+    `run(points, budget, count)` searches `points` from their local meets sized by `budget`
+    (counting their over-split into `over` when `count`); `over` (n,) holds the paper's over-split
+    of every point searched so far (0 for the others). Two *pilots*, every ``1/PILOT_SHARE``-th
+    later point in scan order (interleaved, so both spread over the image like the rest), are
+    searched first: the first with the budget `b0`. If its mean over-split leaves no room under
+    `target` -- the image's mean over all points, samples included, if the remaining points had
+    the pilot's mean -- the rest use `b0` too: exactly the uncontrolled result. Otherwise the
+    second pilot uses ``2 * b0``, and the rest the budget at which the straight line through the
+    two pilots' (budget, over-split) reaches the over-split the target leaves them, clamped to
+    ``[b0, BUDGET_MAX_FACTOR * b0]``. The line is a secant of a concave curve (a meet cannot take
+    fewer than ``min(LOCAL_CHOICES)`` samples, so over-split levels off as the budget grows), so
+    the rest's over-split lands under the line's, on the target's safe side. Only the budget
+    changes: every point still starts from a meet of its own cluster's samples and meets the
+    criterion. Adds ``over_split_budget`` (the rest's budget), ``pilot_points`` and
+    ``pilot_over_split`` (one or two means) to `stats`.
+    """
+    m, n = len(idx), len(over)
+    p = max(int(math.ceil(m * PILOT_SHARE)), PILOT_MIN)
+    stats.update(over_split_budget=float(b0), pilot_points=0, pilot_over_split=[])
+    if m < 4 * p:
+        run(idx, b0, count)
+        return
+    stride = m // p
+    pick = np.arange(p) * stride
+    rest = np.ones(m, bool)
+    pilot0 = idx[pick]
+    rest[pick] = False
+    run(pilot0, b0, True)
+    o0 = float(over[pilot0].mean())
+    stats.update(pilot_points=p, pilot_over_split=[o0])
+    if o0 >= (target * n - float(over.sum())) / int(rest.sum()):
+        run(idx[rest], b0, count)
+        return
+    b1 = 2.0 * b0
+    pilot1 = idx[pick + stride // 2]
+    rest[pick + stride // 2] = False
+    run(pilot1, b1, True)
+    o1 = float(over[pilot1].mean())
+    room = (target * n - float(over.sum())) / int(rest.sum())
+    if o1 > o0 + 1e-3:
+        b = b0 + (room - o0) * (b1 - b0) / (o1 - o0)
+    else:  # no response: the meets are as small as they go
+        b = b1 if o1 < room else b0
+    b = float(np.clip(b, b0, BUDGET_MAX_FACTOR * b0))
+    stats.update(over_split_budget=b, pilot_points=2 * p, pilot_over_split=[o0, o1])
+    run(idx[rest], b, count)
+
+
 def _parse_waves(waves) -> tuple[int, ...]:
     if isinstance(waves, str):
         waves = [int(w) for w in waves.replace(",", " ").split()]
@@ -1241,8 +1298,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    split_fraction: float | None = None, quorum: float | None = None,
                    local: int | None = None, threshold_scale: float | None = None,
                    sample_share: float | None = None, prune: bool | None = None,
-                   local_budget: float | None = None, over_split: bool = True,
-                   return_cut: bool = False,
+                   local_budget: float | None = None, over_split_target: float | None = None,
+                   over_split: bool = True, return_cut: bool = False,
                    progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
 
@@ -1418,6 +1475,10 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     if budget is not None and not budget >= 0:
         raise ValueError(f"local_budget: must be a non-negative number, got {local_budget!r}")
     budget = budget or None  # 0: off
+    target = DEFAULT_OVER_SPLIT_TARGET if over_split_target is None else float(over_split_target)
+    if not target >= 0:
+        raise ValueError(f"over_split_target: must be a non-negative number, got {over_split_target!r}")
+    target = target or None  # 0: off
     if share is not None and not 0.0 < share <= 1.0:
         raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
     if nloc < 0:
@@ -1487,33 +1548,51 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     sample_cut = np.full((0, 1), -1, np.int32)
     start_size = np.zeros(n, np.int32)
     prune_steps = np.zeros(n, np.int32)
+    # the over-split control needs the samples' over-split (and the pilots')
+    control = (target is not None and budget is not None and bool(nloc) and coarsen == "refine"
+               and int(wave.max(initial=0)) > 0)
     for w in range(int(wave.max()) + 1 if n else 0):
         idx = np.nonzero(wave == w)[0]
         used.append(cuts)
         last_wave = w == int(wave.max())
         need_cut = return_cut or (coarsen == "refine" and not last_wave)
-        start_cuts, start_of = cuts, clustering.cluster
-        if nloc and coarsen == "refine" and w > 0 and len(idx):
-            tc = time.perf_counter()
-            rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, idx, samples,
-                                         sample_cut, nloc, q, budget=budget)
-            stats["local_k_mean"] = float(kp.mean())
-            start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
-                                     np.zeros(len(rows), np.int32))
-            start_of = np.zeros(n, np.int64)
-            start_of[idx] = grp
-            t_coarsen += time.perf_counter() - tc
-        res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, idx,
-                                       start_cuts, start_of, error_ratio=error_ratio, max_cut=max_cut,
-                                       split_fraction=sf, over_split=over_split,
-                                       return_cut="bounds" if prune and coarsen == "refine" and not last_wave
-                                       else ("nodes" if need_cut else False),
-                                       progress=progress, acc=acc)
-        if return_cut:
-            cut_parts += parts
-        start_size[idx] = start_cuts.size[start_of[idx]]
-        for k, v in res.items():
-            out[k][idx] = v
+        mode = ("bounds" if prune and coarsen == "refine" and not last_wave
+                else ("nodes" if need_cut else False))
+        local_w = bool(nloc) and coarsen == "refine" and w > 0
+
+        def run(sub, b, count):
+            """Search the points `sub` of this wave (from local meets sized by budget `b`)."""
+            nonlocal t_coarsen
+            start_cuts, start_of = cuts, clustering.cluster
+            if local_w and len(sub):
+                tc = time.perf_counter()
+                rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, sub,
+                                             samples, sample_cut, nloc, q, budget=b)
+                k_sum[0] += float(kp.sum())
+                k_sum[1] += len(kp)
+                start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
+                                         np.zeros(len(rows), np.int32))
+                start_of = np.zeros(n, np.int64)
+                start_of[sub] = grp
+                t_coarsen += time.perf_counter() - tc
+            res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, sub,
+                                           start_cuts, start_of, error_ratio=error_ratio,
+                                           max_cut=max_cut, split_fraction=sf, over_split=count,
+                                           return_cut=mode, progress=progress, acc=acc)
+            if return_cut:
+                cut_parts.extend(parts)
+            start_size[sub] = start_cuts.size[start_of[sub]]
+            for k, v in res.items():
+                out[k][sub] = v
+            return parts, start_cuts, start_of
+
+        k_sum = [0.0, 0]
+        if last_wave and local_w and control:
+            _controlled_wave(run, idx, budget, target, out["over_split"], over_split, stats)
+        else:
+            parts, start_cuts, start_of = run(idx, budget, over_split or control)
+        if k_sum[1]:
+            stats["local_k_mean"] = k_sum[0] / k_sum[1]
         if not last_wave:
             tc = time.perf_counter()
             if coarsen == "refine":
@@ -1539,7 +1618,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                 cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut, q)
             else:
                 cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts,
-                                              clustering.cluster, idx, res["radiance"], error_ratio)
+                                              clustering.cluster, idx, out["radiance"][idx], error_ratio)
             merges += k
             t_coarsen += time.perf_counter() - tc
     cl_steps = cuts.steps if used else initial.steps
@@ -1582,8 +1661,8 @@ def render_spatial(ctx):
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
-    `quorum`, `local`, `local_budget`, `threshold_scale`, `sample_share`, `prune` (see
-    `spatial_search`),
+    `quorum`, `local`, `local_budget`, `over_split_target`, `threshold_scale`, `sample_share`,
+    `prune` (see `spatial_search`),
     `split_fraction`,
     `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
     `over_split_all`, every cut node whose parent met the criterion).
@@ -1614,6 +1693,7 @@ def render_spatial(ctx):
                          threshold_scale=opts.get("threshold_scale"),
                          sample_share=opts.get("sample_share"), prune=opts.get("prune"),
                          local_budget=opts.get("local_budget"),
+                         over_split_target=opts.get("over_split_target"),
                          over_split=bool(opts.get("count_over_split", True)),
                          progress=ctx.progress)
     cl = res.clustering
@@ -1645,3 +1725,4 @@ DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = 0.125
 DEFAULT_PRUNE = True
 DEFAULT_LOCAL_BUDGET = 1.5
+DEFAULT_OVER_SPLIT_TARGET = 2.0

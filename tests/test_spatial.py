@@ -207,11 +207,12 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     assert init.size.mean() < rep_cuts.mean()
 
 
-def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
+def _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res, max_cut=200):
+    """Every final cut covers each light once (on a sample of points), the radiance is the sum of
+    its nodes' estimates, and every node's ordinary bound is within the final threshold."""
     from jaxcuts._radiometry import contribution
     from jaxcuts._spatial import node_bounds_at
 
-    scene, pts, tree, vis, res = small_run
     cut = res.cut
     np.testing.assert_array_equal((cut >= 0).sum(1), res.cut_size)
     lights = scene.lights
@@ -234,8 +235,13 @@ def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
     np.add.at(est, rows, c)
     np.testing.assert_allclose(res.radiance, est, rtol=2e-4, atol=1e-7)
     thr = 0.02 * np.asarray(jc.luminance(est))
-    ok = (bound.max(1) <= thr * (1 + 1e-4) + 1e-12) | (res.cut_size >= 200)
+    ok = (bound.max(1) <= thr * (1 + 1e-4) + 1e-12) | (res.cut_size >= max_cut)
     assert ok.all(), np.nonzero(~ok)[0][:10]
+
+
+def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
+    scene, pts, tree, vis, res = small_run
+    _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res)
     # over-split statistic: non-negative, at most the cut, and present
     assert np.all(res.over_split >= 0) and np.all(res.over_split <= res.cut_size)
     # the per-point steps: the nodes of the cut the point started from, plus two per split
@@ -649,3 +655,87 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
     with pytest.raises(ValueError, match="local_budget"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                        grid_res=6, local_budget=-1.0)
+
+
+def _recorder(over, calls, curve):
+    """A `run` for `_controlled_wave` whose points get the over-split `curve(budget)`."""
+    def run(sub, b, count):
+        assert np.all(over[sub] == 0)  # each point searched once
+        over[sub] = curve(b)
+        calls.append((len(sub), b, count))
+    return run
+
+
+def test_over_split_control_picks_the_budget_on_the_pilots_secant():
+    """`_controlled_wave` on a synthetic response (over-split a function of the budget): every
+    point is searched once; no room under the target leaves the first budget everywhere; with room
+    the rest's budget is where the line through the two pilots reaches what the target leaves,
+    clamped to [b0, 8 b0]; a wave too small for pilots is searched whole."""
+    from jaxcuts._spatial import BUDGET_MAX_FACTOR, PILOT_MIN, _controlled_wave
+
+    n, m = 20000, 16000
+
+    def start(curve, later=m):
+        over = np.zeros(n)
+        over[: n - later] = 1.0  # the samples, searched before, over-split by 1 each
+        calls, st = [], {}
+        return over, calls, st, _recorder(over, calls, curve), np.arange(n - later, n)
+
+    # no room: the first pilot is already over the target
+    over, calls, st, run, idx = start(lambda b: 2.4)
+    _controlled_wave(run, idx, 1.5, 2.0, over, False, st)
+    assert [c[1] for c in calls] == [1.5, 1.5] and calls[0][2] and not calls[1][2]
+    assert sum(c[0] for c in calls) == m and st["over_split_budget"] == 1.5
+    assert st["pilot_points"] == max(m // 16, PILOT_MIN) and len(st["pilot_over_split"]) == 1
+    # room: over-split 1 + b / 3 (b0 1.5: 1.5, b1 3.0: 2.0)
+    curve = lambda b: 1.0 + b / 3.0  # noqa: E731
+    over, calls, st, run, idx = start(curve)
+    _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
+    p = st["pilot_points"] // 2
+    room = (2.0 * n - (n - m) * 1.0 - p * 1.5 - p * 2.0) / (m - 2 * p)
+    assert [c[1] for c in calls[:2]] == [1.5, 3.0]
+    assert calls[2][1] == pytest.approx(1.5 + (room - 1.5) * 1.5 / 0.5)
+    assert over.mean() == pytest.approx(2.0)  # a straight response: the target exactly
+    assert sum(c[0] for c in calls) == m and np.all(over[idx] > 0)
+    # a steep response: the budget between the pilots'; a flat one: clamped at 8 b0
+    for curve, lo, hi in ((lambda b: 1.0 + b / 1.5, 1.5, 3.0),
+                          (lambda b: 1.0 + b / 100.0, BUDGET_MAX_FACTOR * 1.5, BUDGET_MAX_FACTOR * 1.5)):
+        over, calls, st, run, idx = start(curve)
+        _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
+        assert lo <= calls[2][1] <= hi and sum(c[0] for c in calls) == m
+    # too few later points for two pilots and a rest: no control
+    over, calls, st, run, idx = start(curve, 4 * PILOT_MIN - 1)
+    _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
+    assert calls == [(4 * PILOT_MIN - 1, 1.5, True)] and st["pilot_points"] == 0
+
+
+def test_over_split_target_end_to_end(small_run, monkeypatch):
+    """With pilots (a small `PILOT_MIN` for this small image): a target the pilot already passes
+    gives exactly the uncontrolled search; a generous one raises the rest's budget, spends more
+    over-split for fewer steps, and every cut still meets the criterion."""
+    from jaxcuts import _spatial
+    from jaxcuts._spatial import spatial_search
+
+    scene, pts, tree, vis, _ = small_run
+    monkeypatch.setattr(_spatial, "PILOT_MIN", 32)
+    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+    off = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         over_split_target=0, **kw)
+    tight = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                           over_split_target=1e-3, **kw)
+    assert "over_split_budget" not in off.stats and tight.stats["pilot_points"] > 0
+    assert len(tight.stats["pilot_over_split"]) == 1 and tight.stats["over_split_budget"] == 1.5
+    for name in ("radiance", "cut_size", "search_steps", "over_split", "start_size"):
+        np.testing.assert_array_equal(getattr(tight, name), getattr(off, name))
+    loose = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                           over_split_target=50.0, **kw)
+    assert len(loose.stats["pilot_over_split"]) == 2 and loose.stats["over_split_budget"] > 1.5
+    later = loose.wave == 1
+    assert loose.start_size[later].mean() > off.start_size[later].mean()  # finer meets
+    assert loose.search_steps[later].mean() < off.search_steps[later].mean()
+    assert loose.over_split[later].mean() >= off.over_split[later].mean()
+    np.testing.assert_array_equal(loose.search_steps[~later], off.search_steps[~later])
+    _assert_cuts_meet_the_criterion(scene, pts, tree, vis, loose)
+    with pytest.raises(ValueError, match="over_split_target"):
+        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                       grid_res=6, over_split_target=-1.0)
