@@ -510,23 +510,104 @@ def count_over_split(tree, lights, points, materials, cut: np.ndarray, radiance:
     node). Without it every cut node counts, including those the point's own splits made (the
     vectorized search, which splits several nodes per pass, leaves about 3 such nodes per pixel on
     the temple at ``split_fraction`` 0.5, and the max-heap order 0.2). **Returns:** `(n,)` int32.
+    Both counts at once, for one evaluation of the parents: `over_split_counts`.
+    """
+    paper, every = over_split_counts(tree, lights, points, materials, cut, radiance, error_ratio,
+                                     start=among, every=among is None)
+    return every if among is None else paper
+
+
+def over_split_counts(tree, lights, points, materials, cut: np.ndarray, radiance: np.ndarray,
+                      error_ratio: float, start: np.ndarray | None = None, every: bool = True):
+    """The over-split counts of `count_over_split`, from one evaluation of each distinct parent.
+
+    Returns ``(paper, every)``, `(n,)` int32 each: the cut nodes also in the point's row of `start`
+    whose parent meets the criterion (None without `start`), and all cut nodes whose parent does
+    (None with ``every=False``: then only the parents of nodes in `start` are evaluated). A parent
+    of two cut nodes -- the finest nodes of a cut come in sibling pairs -- is evaluated once, and
+    the membership in `start` is a stamp per node (`_cut_parents`), not a sort: the two counts
+    were 74 % of a default spatial render of the temple (70.7 of 95.1 s at 640x480, one core)
+    before, most of it in a sort and a search over the (points, max cut) keys.
     """
     from ._radiometry import LUMA
 
-    if among is not None:
-        mm = int(tree.num_nodes) + 1
-        a = np.asarray(among, np.int64)
-        ra, ca = np.nonzero(a >= 0)
-        akeys = np.sort(ra * mm + a[ra, ca])
-        ckey = np.arange(len(cut), dtype=np.int64)[:, None] * mm + np.asarray(cut, np.int64)
-        pos = np.minimum(np.searchsorted(akeys, ckey), max(len(akeys) - 1, 0))
-        inside = (akeys[pos] == ckey) if len(akeys) else np.zeros(ckey.shape, bool)
-        cut = np.where(inside & (cut >= 0), cut, -1)
-        cut = _pack_rows(cut, cut >= 0)
-    parent = np.where(cut >= 0, np.asarray(tree.parent)[np.maximum(cut, 0)], -1)
+    cut = np.ascontiguousarray(cut, np.int32)
+    has_start = start is not None
+    st = np.ascontiguousarray(start if has_start else np.full((len(cut), 1), -1), np.int32)
+    parent = np.ascontiguousarray(tree.parent, np.int32)
+    nn = int(tree.num_nodes)
+    prow = _cut_parents(cut, st, parent, nn, has_start and not every)
     threshold = (error_ratio * (np.asarray(radiance, np.float64) @ np.asarray(LUMA))).astype(np.float32)
-    bound = node_bounds_at(tree, lights, points, materials, parent)
-    return ((parent >= 0) & (bound <= threshold[:, None])).sum(1).astype(np.int32)
+    bound = node_bounds_at(tree, lights, points, materials, prow)
+    ok = (prow >= 0) & (bound <= threshold[:, None])
+    paper, alln = _count_over(cut, st, parent, prow, ok, nn, has_start)
+    return (paper if has_start else None), (alln if every else None)
+
+
+@njit
+def _cut_parents(cut, start, parent, num_nodes, only_start):
+    """Per row ``i`` the distinct parents of the nodes of ``cut[i]`` (with `only_start`: of those
+    also in ``start[i]``), packed to the left, -1 padded to the widest row."""
+    n, k = cut.shape
+    mark = np.zeros(num_nodes, np.int32)  # row + 1 where the node is in the row's start
+    seen = np.zeros(num_nodes, np.int32)  # row + 1 where the parent is listed
+    out = np.full((n, max(k, 1)), -1, np.int32)
+    width = 1
+    for i in range(n):
+        s = i + 1
+        if only_start:
+            for j in range(start.shape[1]):
+                c = start[i, j]
+                if c >= 0:
+                    mark[c] = s
+        m = 0
+        for j in range(k):
+            c = cut[i, j]
+            if c < 0 or (only_start and mark[c] != s):
+                continue
+            p = parent[c]
+            if p < 0 or seen[p] == s:
+                continue
+            seen[p] = s
+            out[i, m] = p
+            m += 1
+        width = max(width, m)
+    return out[:, :width].copy()
+
+
+@njit
+def _count_over(cut, start, parent, prow, ok, num_nodes, has_start):
+    """Per row: cut nodes whose parent is ok (``ok[i, j]`` for the parent ``prow[i, j]``), all of
+    them and those also in the row of `start`."""
+    n, k = cut.shape
+    mark = np.zeros(num_nodes, np.int32)
+    seen = np.zeros(num_nodes, np.int32)
+    good = np.zeros(num_nodes, np.bool_)
+    paper = np.zeros(n, np.int32)
+    alln = np.zeros(n, np.int32)
+    for i in range(n):
+        s = i + 1
+        for j in range(prow.shape[1]):
+            p = prow[i, j]
+            if p >= 0:
+                seen[p] = s
+                good[p] = ok[i, j]
+        if has_start:
+            for j in range(start.shape[1]):
+                c = start[i, j]
+                if c >= 0:
+                    mark[c] = s
+        for j in range(k):
+            c = cut[i, j]
+            if c < 0:
+                continue
+            p = parent[c]
+            if p < 0 or seen[p] != s or not good[p]:
+                continue
+            alln[i] += 1
+            if has_start and mark[c] == s:
+                paper[i] += 1
+    return paper, alln
 
 
 def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -584,9 +665,10 @@ def _add_stats(acc: dict, st: dict, prefix: str = ""):
 
 
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
-                      cluster, *, error_ratio, max_cut, split_fraction, over_split: bool,
+                      cluster, *, error_ratio, max_cut, split_fraction, over_split: bool | str,
                       return_cut: bool | str, progress: bool, acc: dict):
     """Per-point searches of the points `idx`, each from its cluster's cut (DESIGN.md §4.4).
+    `over_split`: count both over-splits (True), only the paper's (``"paper"``) or none.
 
     Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
     call are not padded to the widest cut of the image. Returns per-point arrays for `idx`.
@@ -597,7 +679,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     out = dict(radiance=np.zeros((m, 3), np.float32), cut_size=np.zeros(m, np.int32),
                search_steps=np.zeros(m, np.int32), shadow_rays=np.zeros(m, np.int32),
                error_bound=np.zeros(m, np.float32), over_split=np.zeros(m, np.int32),
-               over_split_all=np.zeros(m, np.int32))
+               over_split_all=np.zeros(m, np.int32), counted=np.zeros(m, bool))
     cut_parts = []
     if m == 0:
         return out, cut_parts
@@ -627,10 +709,17 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
                 out[k][sel] = getattr(res, k)
             if over_split:
                 t0 = time.perf_counter()
-                out["over_split"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
-                                                          res.radiance, error_ratio, among=rows)
-                out["over_split_all"][sel] = count_over_split(tree, lights, pts, materials, res.cut,
-                                                              res.radiance, error_ratio)
+                # the paper's count alone (for `over_split_target`): every COUNT_STRIDE-th point
+                pick = slice(None) if over_split is True else np.nonzero(sel % COUNT_STRIDE == 0)[0]
+                paper, every = over_split_counts(tree, lights,
+                                                 pts if over_split is True else pts.subset(pick),
+                                                 materials, res.cut[pick], res.radiance[pick],
+                                                 error_ratio, start=rows[pick],
+                                                 every=over_split is True)
+                out["over_split"][sel[pick]] = paper
+                out["counted"][sel[pick]] = True
+                if every is not None:
+                    out["over_split_all"][sel] = every
                 acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
             if return_cut:
                 cut_parts.append((idx[sel], res.cut, res.cut_bound))
@@ -1047,7 +1136,7 @@ def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum:
 
 
 def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, quorum: float = 1.0,
-                 budget: float | None = None):
+                 budget: float | None = None, cache: dict | None = None):
     """Per later point, the meet of the final cuts of the `k` samples of its cluster nearest to it
     in space (``coarsen="refine"`` with ``local=k``).
 
@@ -1057,7 +1146,7 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     (packed, -1 padded), the row of each later point `(m,)` and the number of samples its meet
     was asked for `(m,)`. Points with the same nearest samples share a row; a cluster with fewer
     samples than asked uses all of them. No node is evaluated. With a `budget` every cluster asks
-    for its own number, at most `k` (`_local_sizes`).
+    for its own number, at most `k` (`_local_sizes`, with its `cache`).
     """
     pos = np.asarray(position, np.float64)
     uc, scl = np.unique(np.asarray(cluster, np.int64)[samples], return_inverse=True)
@@ -1069,7 +1158,7 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     cand = table[row]  # (m, width) sample slots
     kc = np.full(len(uc), int(k), np.int64)  # k of every cluster with samples
     if budget is not None:
-        kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, int(k), float(budget))
+        kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, int(k), float(budget), cache)
     kk = max(min(int(kc.max()) if len(kc) else 1, table.shape[1]), 1)
     near = _nearest_slots(pos[later], pos[samples], cand, kk, kc[row])
     uniq, group = np.unique(near, axis=0, return_inverse=True)
@@ -1115,7 +1204,8 @@ LOCAL_CHOICES = (3, 4, 5, 6, 8, 12, 16)
 BUDGET_MIN_SAMPLES = 4  # first-wave floor with a `local_budget` (the conference room's meets)
 
 
-def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: float) -> np.ndarray:
+def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: float,
+                 cache: dict | None = None) -> np.ndarray:
     """The local meets' size per cluster (``local_budget``), chosen from the samples themselves by
     leave-one-out: for each sample, the meet of the ``k`` samples of its cluster nearest to it
     (itself left out) is the cut a later point there would start from, and the nodes of that meet
@@ -1126,29 +1216,43 @@ def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: f
     one with an edge across it needs more. No node is evaluated.
 
     **Arguments:** `sample_pos` (s, 3); `scl` (s,) each sample's cluster (index into the rows of
-    `table`, the sample slots of every cluster, -1 padded); `sample_cut` (s, w) the samples' cuts.
+    `table`, the sample slots of every cluster, -1 padded); `sample_cut` (s, w) the samples' cuts;
+    `cache` (optional, one per set of samples): the leave-one-out means, kept for a later call
+    with the same samples and a budget at least as large (`over_split_target` asks for three).
     **Returns:** `(clusters,)` int64.
     """
     ns = len(scl)
     choices = [c for c in LOCAL_CHOICES if c < k_max] + [k_max]
+    if cache is not None and cache.get("budget", np.inf) <= budget:
+        means, valid = cache["means"], cache["valid"]
+    else:
+        means = []  # (k, mean leave-one-out over-split per cluster), smallest k first
+        valid = np.zeros(len(table), bool)  # clusters of one sample keep `k_max`
+        if ns:
+            cand = table[scl]
+            cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
+            cuts = np.ascontiguousarray(sample_cut, np.int32)
+            walk = _walk_arrays(tree)
+            n_per = np.bincount(scl, minlength=len(table)).astype(np.float64)
+            valid = n_per > 1
+            done = ~valid
+            for k in choices[:-1]:
+                near = _nearest_slots(sample_pos, sample_pos, cand, k, np.full(ns, k, np.int64))
+                over = _loo_over_split(*walk, cuts, near)
+                mean = np.bincount(scl, over, minlength=len(table)) / np.maximum(n_per, 1)
+                means.append((k, mean))
+                # a cluster chosen at this budget takes no larger k at any larger budget
+                done |= mean <= budget
+                if done.all():
+                    break
+        if cache is not None:
+            cache.update(budget=budget, means=means, valid=valid)
     kc = np.full(len(table), k_max, np.int64)
-    if ns == 0:
-        return kc
-    cand = table[scl]
-    cand = np.where(cand == np.arange(ns)[:, None], -1, cand)  # every sample without itself
-    cuts = np.ascontiguousarray(sample_cut, np.int32)
-    walk = _walk_arrays(tree)
-    n_per = np.bincount(scl, minlength=len(table)).astype(np.float64)
-    chosen = np.zeros(len(table), bool)
-    for k in choices[:-1]:
-        near = _nearest_slots(sample_pos, sample_pos, cand, k, np.full(ns, k, np.int64))
-        over = _loo_over_split(*walk, cuts, near)
-        mean = np.bincount(scl, over, minlength=len(table)) / np.maximum(n_per, 1)
-        ok = ~chosen & (mean <= budget) & (n_per > 1)
+    chosen = ~valid
+    for k, mean in means:
+        ok = ~chosen & (mean <= budget)
         kc[ok] = k
         chosen |= ok
-        if chosen.all():
-            break
     return kc
 
 
@@ -1226,29 +1330,34 @@ def _spread_rank(rank, size, cluster, k) -> np.ndarray:
 PILOT_SHARE = 1 / 16  # each of the two pilots of `over_split_target`: this share of the later points
 PILOT_MIN = 512  # ... and at least this many (a wave with fewer than 4 pilots' worth: no control)
 BUDGET_MAX_FACTOR = 8.0  # the controlled budget stays within [budget, 8 * budget]
+COUNT_STRIDE = 4  # without `over_split`, the control counts every 4th sample's and pilot's over-split
 
 
-def _controlled_wave(run, idx, b0, target: float, over: np.ndarray, count: bool, stats: dict):
+def _controlled_wave(run, idx, b0, target: float, measured, prior_n: int, prior_over: float,
+                     count, stats: dict):
     """The last wave's points searched in three parts, the meets' `local_budget` of the third
     chosen from the over-split the first two measured (`over_split_target`).
 
-    `run(points, budget, count)` searches `points` from their local meets sized by `budget`
-    (counting their over-split into `over` when `count`); `over` (n,) holds the paper's over-split
-    of every point searched so far (0 for the others). Two *pilots*, every ``1/PILOT_SHARE``-th
-    later point in scan order (interleaved, so both spread over the image like the rest), are
-    searched first: the first with the budget `b0`. If its mean over-split leaves no room under
-    `target` -- the image's mean over all points, samples included, if the remaining points had
-    the pilot's mean -- the rest use `b0` too: exactly the uncontrolled result. Otherwise the
-    second pilot uses ``2 * b0``, and the rest the budget at which the straight line through the
-    two pilots' (budget, over-split) reaches the over-split the target leaves them, clamped to
-    ``[b0, BUDGET_MAX_FACTOR * b0]``. The line is a secant of a concave curve (a meet cannot take
-    fewer than ``min(LOCAL_CHOICES)`` samples, so over-split levels off as the budget grows), so
-    the rest's over-split lands under the line's, on the target's safe side. Only the budget
-    changes: every point still starts from a meet of its own cluster's samples and meets the
-    criterion. Adds ``over_split_budget`` (the rest's budget), ``pilot_points`` and
-    ``pilot_over_split`` (one or two means) to `stats`.
+    `run(points, budget, count)` searches `points` from their local meets sized by `budget`,
+    counting their over-split (both counts with True, only the paper's with ``"paper"``, none
+    with False; the pilots are counted either way); `measured(points)` is the mean paper's
+    over-split of those of `points` that were counted. `prior_n` points were searched before the
+    wave (the samples), with mean over-split `prior_over`. Two *pilots*, every
+    ``1/PILOT_SHARE``-th later point in scan order (interleaved, so both spread over the image
+    like the rest), are searched first: the first with the budget `b0`. If its mean over-split
+    leaves no room under `target` -- the image's mean over all points, samples included, if the
+    remaining points had the pilot's mean -- the rest use `b0` too: exactly the uncontrolled
+    result. Otherwise the second pilot uses ``2 * b0``, and the rest the budget at which the
+    straight line through the two pilots' (budget, over-split) reaches the over-split the target
+    leaves them, clamped to ``[b0, BUDGET_MAX_FACTOR * b0]``. The line is a secant of a concave
+    curve (a meet cannot take fewer than ``min(LOCAL_CHOICES)`` samples, so over-split levels off
+    as the budget grows), so the rest's over-split lands under the line's, on the target's safe
+    side. Only the budget changes: every point still starts from a meet of its own cluster's
+    samples and meets the criterion. Adds ``over_split_budget`` (the rest's budget),
+    ``pilot_points`` and ``pilot_over_split`` (one or two means) to `stats`.
     """
-    m, n = len(idx), len(over)
+    m = len(idx)
+    total = target * (prior_n + m) - prior_over * prior_n  # over-split the wave may have
     p = max(int(math.ceil(m * PILOT_SHARE)), PILOT_MIN)
     stats.update(over_split_budget=float(b0), pilot_points=0, pilot_over_split=[])
     if m < 4 * p:
@@ -1259,18 +1368,18 @@ def _controlled_wave(run, idx, b0, target: float, over: np.ndarray, count: bool,
     rest = np.ones(m, bool)
     pilot0 = idx[pick]
     rest[pick] = False
-    run(pilot0, b0, True)
-    o0 = float(over[pilot0].mean())
+    run(pilot0, b0, count or "paper")
+    o0 = float(measured(pilot0))
     stats.update(pilot_points=p, pilot_over_split=[o0])
-    if o0 >= (target * n - float(over.sum())) / int(rest.sum()):
+    if o0 >= (total - o0 * p) / (m - p):
         run(idx[rest], b0, count)
         return
     b1 = 2.0 * b0
     pilot1 = idx[pick + stride // 2]
     rest[pick + stride // 2] = False
-    run(pilot1, b1, True)
-    o1 = float(over[pilot1].mean())
-    room = (target * n - float(over.sum())) / int(rest.sum())
+    run(pilot1, b1, count or "paper")
+    o1 = float(measured(pilot1))
+    room = (total - (o0 + o1) * p) / (m - 2 * p)
     if o1 > o0 + 1e-3:
         b = b0 + (room - o0) * (b1 - b0) / (o1 - o0)
     else:  # no response: the meets are as small as they go
@@ -1334,6 +1443,23 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       samples, the hall's over-split meets of 8 (measured below); the budget lets each cluster
       find its own. No node is evaluated for it; ``stats["local_k_mean"]`` is the mean over the
       later points.
+    - `over_split_target` (default 2.0, `DEFAULT_OVER_SPLIT_TARGET`; 0: off; needs a
+      `local_budget`): the most over-split nodes per point, averaged over the image, that the
+      method spends to save steps. The budget that sizes the meets is a proxy (the samples'
+      leave-one-out over-split is 4.2-5.5 where the later points' measured one is 1.6-2.5), and
+      its relation to the measured over-split differs from scene to scene, so it is calibrated on
+      the image itself (`_controlled_wave`): two pilots, each a sixteenth of the later points,
+      are searched first with `local_budget` and with twice it, and the other later points with
+      the budget at which the line through the two measurements reaches what the target leaves
+      them. Where the first pilot leaves no room (temple 2.65, hall 2.29 nodes at 640x480), the
+      result is exactly that of the fixed budget; the conference room's (1.60, then 1.96 at
+      3.0) gives a budget of 3.54 and 308.00 steps a point with 1.91 over-split nodes, against
+      310.71 / 1.59 without it (Lightcuts 537.65: 74.6 % saved instead of 73.0 %). 2.0 is the
+      paper's own figure (Table 2: 2.00-2.18) and leaves room for the line's error under the
+      2.5 that Table 2's target allows. The pilots' over-split is counted even with
+      ``over_split=False`` (and the samples', whose share of the target is known before the
+      later points); ``stats``: ``over_split_budget`` (the rest's budget), ``pilot_points``,
+      ``pilot_over_split``.
     - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
       ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
     - `sample_share` (in (0, 1], default 0.125, `DEFAULT_SAMPLE_SHARE`; 1: every cluster's first
@@ -1538,7 +1664,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     out = dict(radiance=np.zeros((n, 3), np.float32), cut_size=np.zeros(n, np.int32),
                search_steps=np.zeros(n, np.int32), shadow_rays=np.zeros(n, np.int32),
                error_bound=np.zeros(n, np.float32), over_split=np.zeros(n, np.int32),
-               over_split_all=np.zeros(n, np.int32))
+               over_split_all=np.zeros(n, np.int32), counted=np.zeros(n, bool))
     cuts = initial
     used = []
     cut_parts: list = []
@@ -1567,7 +1693,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
             if local_w and len(sub):
                 tc = time.perf_counter()
                 rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, sub,
-                                             samples, sample_cut, nloc, q, budget=b)
+                                             samples, sample_cut, nloc, q, budget=b, cache=loo)
                 k_sum[0] += float(kp.sum())
                 k_sum[1] += len(kp)
                 start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
@@ -1586,11 +1712,19 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                 out[k][sub] = v
             return parts, start_cuts, start_of
 
+        def measured(sub):
+            """Mean paper's over-split of the counted points of `sub`."""
+            c = out["counted"][sub]
+            return float(out["over_split"][sub][c].mean()) if c.any() else 0.0
+
         k_sum = [0.0, 0]
+        loo: dict = {}  # the samples' leave-one-out means, for every part of the wave
         if last_wave and local_w and control:
-            _controlled_wave(run, idx, budget, target, out["over_split"], over_split, stats)
+            prior = np.nonzero(wave != w)[0]
+            _controlled_wave(run, idx, budget, target, measured, len(prior), measured(prior),
+                             over_split, stats)
         else:
-            parts, start_cuts, start_of = run(idx, budget, over_split or control)
+            parts, start_cuts, start_of = run(idx, budget, over_split or ("paper" if control else False))
         if k_sum[1]:
             stats["local_k_mean"] = k_sum[0] / k_sum[1]
         if not last_wave:
@@ -1717,6 +1851,8 @@ def render_spatial(ctx):
 # pruned to the cut it needed first (`prune`). How many samples a meet takes (at most 8) is
 # chosen per cluster by leave-one-out (`local_budget` 1.5 nodes): the hall's over-split needs
 # meets of 8 samples, the conference room's savings meets of 4, and no fixed number serves both.
+# Where pilots of the later points show room under 2.0 over-split nodes a point, the rest's budget
+# is raised to spend it (`over_split_target`).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0

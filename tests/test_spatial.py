@@ -649,6 +649,13 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
     k_inf = _local_sizes(tree, pos, scl, table, res.cut[samples], 8, np.inf)
     assert np.all(k_inf[many] == LOCAL_CHOICES[0]) and np.all(k_inf[~many] == 8)
     assert np.all(_local_sizes(tree, pos, scl, table, res.cut[samples], 8, -1.0) == 8)
+    # the cache of leave-one-out means serves larger budgets, and a smaller one recomputes
+    cache: dict = {}
+    for b in (0.5, 1.0, 3.0, np.inf, 0.2):
+        np.testing.assert_array_equal(
+            _local_sizes(tree, pos, scl, table, res.cut[samples], 8, b, cache),
+            _local_sizes(tree, pos, scl, table, res.cut[samples], 8, b))
+    assert cache["budget"] == 0.2
     run = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, local_budget=1.0)
     assert np.all(run.start_size > 0) and np.isfinite(run.radiance).all()
@@ -660,7 +667,7 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
 def _recorder(over, calls, curve):
     """A `run` for `_controlled_wave` whose points get the over-split `curve(budget)`."""
     def run(sub, b, count):
-        assert np.all(over[sub] == 0)  # each point searched once
+        assert np.all(np.isnan(over[sub]))  # each point searched once
         over[sub] = curve(b)
         calls.append((len(sub), b, count))
     return run
@@ -675,37 +682,34 @@ def test_over_split_control_picks_the_budget_on_the_pilots_secant():
 
     n, m = 20000, 16000
 
-    def start(curve, later=m):
-        over = np.zeros(n)
-        over[: n - later] = 1.0  # the samples, searched before, over-split by 1 each
+    def control(curve, later=m, count=True):
+        over = np.full(later, np.nan)
         calls, st = [], {}
-        return over, calls, st, _recorder(over, calls, curve), np.arange(n - later, n)
+        _controlled_wave(_recorder(over, calls, curve), np.arange(later), 1.5, 2.0,
+                         lambda sub: over[sub].mean(), n - later, 1.0, count, st)
+        assert sum(c[0] for c in calls) == later and not np.isnan(over).any()
+        return over, calls, st
 
     # no room: the first pilot is already over the target
-    over, calls, st, run, idx = start(lambda b: 2.4)
-    _controlled_wave(run, idx, 1.5, 2.0, over, False, st)
-    assert [c[1] for c in calls] == [1.5, 1.5] and calls[0][2] and not calls[1][2]
-    assert sum(c[0] for c in calls) == m and st["over_split_budget"] == 1.5
+    over, calls, st = control(lambda b: 2.4, count=False)
+    assert [c[1] for c in calls] == [1.5, 1.5] and calls[0][2] == "paper" and not calls[1][2]
+    assert st["over_split_budget"] == 1.5
     assert st["pilot_points"] == max(m // 16, PILOT_MIN) and len(st["pilot_over_split"]) == 1
-    # room: over-split 1 + b / 3 (b0 1.5: 1.5, b1 3.0: 2.0)
-    curve = lambda b: 1.0 + b / 3.0  # noqa: E731
-    over, calls, st, run, idx = start(curve)
-    _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
+    # room: over-split 1 + b / 3 (b0 1.5: 1.5, b1 3.0: 2.0); the samples at 1.0
+    over, calls, st = control(lambda b: 1.0 + b / 3.0)
     p = st["pilot_points"] // 2
     room = (2.0 * n - (n - m) * 1.0 - p * 1.5 - p * 2.0) / (m - 2 * p)
-    assert [c[1] for c in calls[:2]] == [1.5, 3.0]
+    assert [c[1] for c in calls[:2]] == [1.5, 3.0] and all(c[2] is True for c in calls)
     assert calls[2][1] == pytest.approx(1.5 + (room - 1.5) * 1.5 / 0.5)
-    assert over.mean() == pytest.approx(2.0)  # a straight response: the target exactly
-    assert sum(c[0] for c in calls) == m and np.all(over[idx] > 0)
+    # a straight response: the image's mean (samples at 1.0) is the target exactly
+    assert ((n - m) * 1.0 + over.sum()) / n == pytest.approx(2.0)
     # a steep response: the budget between the pilots'; a flat one: clamped at 8 b0
     for curve, lo, hi in ((lambda b: 1.0 + b / 1.5, 1.5, 3.0),
                           (lambda b: 1.0 + b / 100.0, BUDGET_MAX_FACTOR * 1.5, BUDGET_MAX_FACTOR * 1.5)):
-        over, calls, st, run, idx = start(curve)
-        _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
-        assert lo <= calls[2][1] <= hi and sum(c[0] for c in calls) == m
+        over, calls, st = control(curve)
+        assert lo <= calls[2][1] <= hi
     # too few later points for two pilots and a rest: no control
-    over, calls, st, run, idx = start(curve, 4 * PILOT_MIN - 1)
-    _controlled_wave(run, idx, 1.5, 2.0, over, True, st)
+    over, calls, st = control(curve, 4 * PILOT_MIN - 1)
     assert calls == [(4 * PILOT_MIN - 1, 1.5, True)] and st["pilot_points"] == 0
 
 
@@ -736,6 +740,46 @@ def test_over_split_target_end_to_end(small_run, monkeypatch):
     assert loose.over_split[later].mean() >= off.over_split[later].mean()
     np.testing.assert_array_equal(loose.search_steps[~later], off.search_steps[~later])
     _assert_cuts_meet_the_criterion(scene, pts, tree, vis, loose)
+    # without the over-split statistic the samples and pilots are counted all the same (every
+    # COUNT_STRIDE-th of them; all of them here: the same decisions as with the statistic)
+    monkeypatch.setattr(_spatial, "COUNT_STRIDE", 1)
+    quiet = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                           over_split_target=50.0, over_split=False, **kw)
+    assert quiet.over_split is None
+    assert quiet.stats["pilot_over_split"] == loose.stats["pilot_over_split"]
+    assert quiet.stats["over_split_budget"] == loose.stats["over_split_budget"]
+    np.testing.assert_array_equal(quiet.search_steps, loose.search_steps)
     with pytest.raises(ValueError, match="over_split_target"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                        grid_res=6, over_split_target=-1.0)
+
+
+def test_over_split_counts_equal_a_plain_count(small_run):
+    """`over_split_counts` (distinct parents, stamps) against the plain count: every cut node's
+    parent bound at the point against the final threshold, and membership in the start rows by
+    sets."""
+    from jaxcuts._spatial import count_over_split, node_bounds_at, over_split_counts
+
+    scene, pts, tree, _, res = small_run
+    rng = np.random.default_rng(11)
+    cut = res.cut.copy()
+    cut[rng.random(cut.shape) < 0.05] = -1  # holes: rows need not be packed
+    start = np.where(rng.random(cut.shape) < 0.5, cut, rng.integers(-1, tree.num_nodes, cut.shape))
+    parent = np.where(cut >= 0, np.asarray(tree.parent)[np.maximum(cut, 0)], -1)
+    bound = node_bounds_at(tree, scene.lights, pts, scene.material_table, parent)
+    thr = (0.02 * np.asarray(jc.luminance(res.radiance.astype(np.float64)))).astype(np.float32)
+    ok = (parent >= 0) & (bound <= thr[:, None])
+    inside = np.array([[c in set(start[i][start[i] >= 0].tolist()) for c in cut[i]]
+                       for i in range(len(cut))]) & (cut >= 0)
+    paper, every = over_split_counts(tree, scene.lights, pts, scene.material_table, cut,
+                                     res.radiance, 0.02, start=start)
+    np.testing.assert_array_equal(every, ok.sum(1))
+    np.testing.assert_array_equal(paper, (ok & inside).sum(1))
+    assert every.sum() > paper.sum() > 0
+    only, none = over_split_counts(tree, scene.lights, pts, scene.material_table, cut,
+                                   res.radiance, 0.02, start=start, every=False)
+    assert none is None
+    np.testing.assert_array_equal(only, paper)
+    np.testing.assert_array_equal(
+        count_over_split(tree, scene.lights, pts, scene.material_table, cut, res.radiance, 0.02),
+        every)
