@@ -679,7 +679,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     out = dict(radiance=np.zeros((m, 3), np.float32), cut_size=np.zeros(m, np.int32),
                search_steps=np.zeros(m, np.int32), shadow_rays=np.zeros(m, np.int32),
                error_bound=np.zeros(m, np.float32), over_split=np.zeros(m, np.int32),
-               over_split_all=np.zeros(m, np.int32), counted=np.zeros(m, bool))
+               over_split_all=np.zeros(m, np.int32))
     cut_parts = []
     if m == 0:
         return out, cut_parts
@@ -709,7 +709,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
                 out[k][sel] = getattr(res, k)
             if over_split:
                 t0 = time.perf_counter()
-                # the paper's count alone (for `over_split_target`): every COUNT_STRIDE-th point
+                # the paper's count alone (for `over_split_target`): the points `idx[::COUNT_STRIDE]`
                 pick = slice(None) if over_split is True else np.nonzero(sel % COUNT_STRIDE == 0)[0]
                 paper, every = over_split_counts(tree, lights,
                                                  pts if over_split is True else pts.subset(pick),
@@ -717,7 +717,6 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
                                                  error_ratio, start=rows[pick],
                                                  every=over_split is True)
                 out["over_split"][sel[pick]] = paper
-                out["counted"][sel[pick]] = True
                 if every is not None:
                     out["over_split_all"][sel] = every
                 acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
@@ -1330,7 +1329,7 @@ def _spread_rank(rank, size, cluster, k) -> np.ndarray:
 PILOT_SHARE = 1 / 16  # each of the two pilots of `over_split_target`: this share of the later points
 PILOT_MIN = 512  # ... and at least this many (a wave with fewer than 4 pilots' worth: no control)
 BUDGET_MAX_FACTOR = 8.0  # the controlled budget stays within [budget, 8 * budget]
-COUNT_STRIDE = 4  # without `over_split`, the control counts every 4th sample's and pilot's over-split
+COUNT_STRIDE = 4  # the control reads every 4th sample's and pilot's over-split (all it counts without `over_split`)
 
 
 def _controlled_wave(run, idx, b0, target: float, measured, prior_n: int, prior_over: float,
@@ -1664,7 +1663,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     out = dict(radiance=np.zeros((n, 3), np.float32), cut_size=np.zeros(n, np.int32),
                search_steps=np.zeros(n, np.int32), shadow_rays=np.zeros(n, np.int32),
                error_bound=np.zeros(n, np.float32), over_split=np.zeros(n, np.int32),
-               over_split_all=np.zeros(n, np.int32), counted=np.zeros(n, bool))
+               over_split_all=np.zeros(n, np.int32))
+    decide = np.zeros(n, bool)  # the points whose over-split the control reads
     cuts = initial
     used = []
     cut_parts: list = []
@@ -1710,11 +1710,15 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
             start_size[sub] = start_cuts.size[start_of[sub]]
             for k, v in res.items():
                 out[k][sub] = v
+            if count:  # the same points whether or not the statistic is counted for all
+                decide[sub[::COUNT_STRIDE]] = True
             return parts, start_cuts, start_of
 
         def measured(sub):
-            """Mean paper's over-split of the counted points of `sub`."""
-            c = out["counted"][sub]
+            """Mean paper's over-split of `sub`, read on every `COUNT_STRIDE`-th point of each
+            search call (all that is counted without `over_split`): the control's decisions do
+            not depend on whether the statistic is kept."""
+            c = decide[sub]
             return float(out["over_split"][sub][c].mean()) if c.any() else 0.0
 
         k_sum = [0.0, 0]

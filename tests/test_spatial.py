@@ -740,9 +740,8 @@ def test_over_split_target_end_to_end(small_run, monkeypatch):
     assert loose.over_split[later].mean() >= off.over_split[later].mean()
     np.testing.assert_array_equal(loose.search_steps[~later], off.search_steps[~later])
     _assert_cuts_meet_the_criterion(scene, pts, tree, vis, loose)
-    # without the over-split statistic the samples and pilots are counted all the same (every
-    # COUNT_STRIDE-th of them; all of them here: the same decisions as with the statistic)
-    monkeypatch.setattr(_spatial, "COUNT_STRIDE", 1)
+    # without the over-split statistic the control counts the samples and pilots it reads
+    # (every COUNT_STRIDE-th): the same decisions as with the statistic
     quiet = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                            over_split_target=50.0, over_split=False, **kw)
     assert quiet.over_split is None
