@@ -1450,15 +1450,16 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       the image itself (`_controlled_wave`): two pilots, each a sixteenth of the later points,
       are searched first with `local_budget` and with twice it, and the other later points with
       the budget at which the line through the two measurements reaches what the target leaves
-      them. Where the first pilot leaves no room (temple 2.65, hall 2.29 nodes at 640x480), the
-      result is exactly that of the fixed budget; the conference room's (1.60, then 1.96 at
-      3.0) gives a budget of 3.54 and 308.00 steps a point with 1.91 over-split nodes, against
-      310.71 / 1.59 without it (Lightcuts 537.65: 74.6 % saved instead of 73.0 %). 2.0 is the
-      paper's own figure (Table 2: 2.00-2.18) and leaves room for the line's error under the
-      2.5 that Table 2's target allows. The pilots' over-split is counted even with
-      ``over_split=False`` (and the samples', whose share of the target is known before the
-      later points); ``stats``: ``over_split_budget`` (the rest's budget), ``pilot_points``,
-      ``pilot_over_split``.
+      them. Where the first pilot leaves no room (temple 2.41, hall 2.68 nodes at
+      640x480), the result is exactly that of the fixed budget; the conference room's (1.62,
+      then 2.02 at 3.0) gives a budget of 3.29 and 308.29 steps a point with 1.86 over-split
+      nodes, against 310.71 / 1.58 without it (Lightcuts 537.65: 74.4 % saved instead of 73.0
+      %), for about 1 s more of a 30 s render (the pilots' counts, three searches instead of
+      one). 2.0 is the paper's own figure (Table 2: 2.00-2.18) and leaves room for the line's
+      error under the 2.5 that Table 2's target allows. The control reads the paper's
+      over-split of every `COUNT_STRIDE`-th sample and pilot, counted even with
+      ``over_split=False``, so the result does not depend on `over_split`; ``stats``:
+      ``over_split_budget`` (the rest's budget), ``pilot_points``, ``pilot_over_split``.
     - `threshold_scale` (>= 1, default 1.5): the representative's criterion uses
       ``error_ratio * threshold_scale`` (`initial_cuts`): a coarser initial cut.
     - `sample_share` (in (0, 1], default 0.125, `DEFAULT_SAMPLE_SHARE`; 1: every cluster's first
