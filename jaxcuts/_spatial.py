@@ -1350,8 +1350,9 @@ def _controlled_wave(run, idx, b0, target: float, measured, prior_n: int, prior_
     straight line through the two pilots' (budget, over-split) reaches the over-split the target
     leaves them, clamped to ``[b0, BUDGET_MAX_FACTOR * b0]``. The line is a secant of a concave
     curve (a meet cannot take fewer than ``min(LOCAL_CHOICES)`` samples, so over-split levels off
-    as the budget grows), so the rest's over-split lands under the line's, on the target's safe
-    side. Only the budget changes: every point still starts from a meet of its own cluster's
+    as the budget grows), so beyond the second pilot it tends to overrate the over-split a budget
+    buys; but the means are estimates (every `COUNT_STRIDE`-th point), and the result can pass
+    the target a little (conference room, 320x240: 2.15). Only the budget changes: every point still starts from a meet of its own cluster's
     samples and meets the criterion. Adds ``over_split_budget`` (the rest's budget),
     ``pilot_points`` and ``pilot_over_split`` (one or two means) to `stats`.
     """
