@@ -1332,6 +1332,13 @@ BUDGET_MAX_FACTOR = 8.0  # the controlled budget stays within [budget, 8 * budge
 COUNT_STRIDE = 4  # the control reads every 4th sample's and pilot's over-split (all it counts without `over_split`)
 
 
+def _pilot_size(m: int) -> int:
+    """Points in each pilot of a last wave of `m` points (0: too few for two pilots and a rest,
+    no control)."""
+    p = max(int(math.ceil(m * PILOT_SHARE)), PILOT_MIN)
+    return p if m >= 4 * p else 0
+
+
 def _controlled_wave(run, idx, b0, target: float, measured, prior_n: int, prior_over: float,
                      count, stats: dict):
     """The last wave's points searched in three parts, the meets' `local_budget` of the third
@@ -1352,15 +1359,15 @@ def _controlled_wave(run, idx, b0, target: float, measured, prior_n: int, prior_
     curve (a meet cannot take fewer than ``min(LOCAL_CHOICES)`` samples, so over-split levels off
     as the budget grows), so beyond the second pilot it tends to overrate the over-split a budget
     buys; but the means are estimates (every `COUNT_STRIDE`-th point), and the result can pass
-    the target a little (conference room, 320x240: 2.15). Only the budget changes: every point still starts from a meet of its own cluster's
-    samples and meets the criterion. Adds ``over_split_budget`` (the rest's budget),
+    the target a little (conference room, 320x240: 2.15). Only the budget changes: every point
+    still starts from a meet of its own cluster's samples and meets the criterion. Adds ``over_split_budget`` (the rest's budget),
     ``pilot_points`` and ``pilot_over_split`` (one or two means) to `stats`.
     """
     m = len(idx)
     total = target * (prior_n + m) - prior_over * prior_n  # over-split the wave may have
-    p = max(int(math.ceil(m * PILOT_SHARE)), PILOT_MIN)
+    p = _pilot_size(m)
     stats.update(over_split_budget=float(b0), pilot_points=0, pilot_over_split=[])
-    if m < 4 * p:
+    if not p:
         run(idx, b0, count)
         return
     stride = m // p
@@ -1679,6 +1686,10 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     # the over-split control needs the samples' over-split (and the pilots')
     control = (target is not None and budget is not None and bool(nloc) and coarsen == "refine"
                and int(wave.max(initial=0)) > 0)
+    if control and not _pilot_size(int((wave == wave.max()).sum())):
+        # a last wave too small for pilots: the fixed budget, and no sample counted for nothing
+        control = False
+        stats.update(over_split_budget=float(budget), pilot_points=0, pilot_over_split=[])
     for w in range(int(wave.max()) + 1 if n else 0):
         idx = np.nonzero(wave == w)[0]
         used.append(cuts)
