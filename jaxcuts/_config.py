@@ -13,11 +13,17 @@ def cache_dir() -> Path:
 
 
 _enabled = False
+_checked = False
+
+#: Values of ``$JAXCUTS_COMPILE_CACHE`` that turn the automatic compilation cache off.
+_OFF = ("0", "false", "no", "off")
 
 
 def enable_compilation_cache() -> Path | None:
-    """Turn on JAX's persistent compilation cache under `cache_dir()/jax` so that repeated runs of the
-    CLI or the tests do not recompile. Safe to call more than once; returns the directory."""
+    """Turn on JAX's persistent compilation cache under `cache_dir()/jax` so that repeated runs do
+    not recompile. Unconditional (the tests and benchmarks call it); `maybe_enable_compilation_cache`
+    is the polite version that `jaxcuts.render` calls. Safe to call more than once; returns the
+    directory, or None where it cannot be created."""
     global _enabled
     import jax
 
@@ -33,6 +39,48 @@ def enable_compilation_cache() -> Path | None:
         return None
     _enabled = True
     return path
+
+
+def compilation_cache_policy() -> tuple[bool, str]:
+    """Whether `maybe_enable_compilation_cache` would turn the cache on, and why: ``(on, reason)``.
+
+    Off when ``$JAXCUTS_COMPILE_CACHE`` is ``0`` (or ``false``/``no``/``off``), when the user already
+    chose a JAX cache directory (``jax.config.jax_compilation_cache_dir`` or
+    ``$JAX_COMPILATION_CACHE_DIR``: theirs is used, untouched), or when JAX's cache is disabled
+    (``jax_enable_compilation_cache=False``)."""
+    if _enabled:
+        return True, f"on: {cache_dir() / 'jax'}"
+    if os.environ.get("JAXCUTS_COMPILE_CACHE", "").strip().lower() in _OFF:
+        return False, "off: JAXCUTS_COMPILE_CACHE=0"
+    import jax
+
+    user_dir = getattr(jax.config, "jax_compilation_cache_dir", None) or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if user_dir:
+        return False, f"off: the user's JAX cache directory is used ({user_dir})"
+    if not getattr(jax.config, "jax_enable_compilation_cache", True):
+        return False, "off: jax_enable_compilation_cache is False"
+    return True, f"on: {cache_dir() / 'jax'}"
+
+
+def maybe_enable_compilation_cache() -> Path | None:
+    """Turn on the persistent compilation cache under `cache_dir()/jax` once per process, unless the
+    user configured a JAX cache or opted out (see `compilation_cache_policy`).
+
+    `jaxcuts.render` calls this first, so that a notebook or script compiles each kernel once per
+    machine rather than once per process (a 160x120 Lightcuts render compiles for about 10 s).
+    JAX initialises its cache at the first compilation that finds a directory set, so turning it on
+    after other JAX work in the process still takes effect. Cheap after the first call.
+
+    **Returns:** the cache directory, or None when it stays off.
+    """
+    global _checked
+    if _enabled:
+        return cache_dir() / "jax"
+    if _checked:
+        return None
+    _checked = True
+    on, _ = compilation_cache_policy()
+    return enable_compilation_cache() if on else None
 
 
 def njit(fn):

@@ -239,6 +239,9 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
 
     **Returns:** a `RenderResult`.
     """
+    from ._config import maybe_enable_compilation_cache
+
+    maybe_enable_compilation_cache()  # compile once per machine (docs/design.md §6)
     t_start = time.perf_counter()
     opts = check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
                               angle_deg=angle_deg, seed=seed), spp=spp, width=width, height=height)
