@@ -1,6 +1,6 @@
 """jaxcuts: Lightcuts and its spatially clustered cut search, in JAX with Embree visibility.
 
-The public API is exactly the table `_EXPORTS` below (DESIGN.md §7). Names are imported on first
+The public API is exactly the table `_EXPORTS` below (docs/design.md §7). Names are imported on first
 use (PEP 562), so `import jaxcuts` and `jaxcuts --help` do not pay for JAX and Embree up front and
 a Ctrl-C during start-up is handled by the CLI; type checkers and IDEs see the real imports.
 """
@@ -26,14 +26,19 @@ _EXPORTS = {
     # rendering
     "render": "_render", "RenderResult": "_render", "GBuffer": "_render", "ShadingPoints": "_render",
     "CutSet": "_render", "luminance": "_radiometry",
-    "shading_function": "_shading", "fit_intensities": "_shading",
-    "tune": "_tune", "TuneResult": "_tune",
+    "shading_function": "_shading", "fit_intensities": "_shading", "light_groups": "_shading",
+    "ensure_cuts": "_shading",
+    "tune": "_tune", "TuneResult": "_tune", "method_seconds": "_tune",
     "run_sweep": "_batch", "load_sweep": "_batch", "report": "_report",
     # files and assets
-    "read_exr": "_io", "write_exr": "_io", "write_png": "_io", "save_result": "_io",
+    "read_exr": "_io", "write_exr": "_io", "write_png": "_io", "save_result": "_io", "tonemap": "_io",
+    "read_pfm": "_io", "write_pfm": "_io", "OUTPUT_FORMATS": "_io",
     "read_hdr": "_hdr", "write_hdr": "_hdr",
     "fetch": "_fetch", "list_assets": "_fetch", "asset_path": "_fetch", "FetchError": "_fetch",
     "load_mesh_file": "_assets",
+    # process settings
+    "cache_dir": "_config", "enable_compilation_cache": "_config",
+    "maybe_enable_compilation_cache": "_config",
 }
 
 __all__ = sorted(_EXPORTS)
@@ -55,17 +60,18 @@ def __dir__():
 if TYPE_CHECKING:  # pragma: no cover
     from ._assets import load_mesh_file
     from ._batch import load_sweep, run_sweep
+    from ._config import cache_dir, enable_compilation_cache, maybe_enable_compilation_cache
     from ._fetch import FetchError, asset_path, fetch, list_assets
     from ._hdr import read_hdr, write_hdr
-    from ._io import read_exr, save_result, write_exr, write_png
+    from ._io import OUTPUT_FORMATS, read_exr, read_pfm, save_result, tonemap, write_exr, write_pfm, write_png
     from ._lights import AREA, DIRECTIONAL, ENVIRONMENT, OMNI, ORIENTED, VPL, Lights
     from ._loader import load_scene
     from ._radiometry import luminance
     from ._render import CutSet, GBuffer, RenderResult, ShadingPoints, render
     from ._report import report
     from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene, SceneError
-    from ._shading import fit_intensities, shading_function
+    from ._shading import ensure_cuts, fit_intensities, light_groups, shading_function
     from ._sources import (cylinder_emitter, environment_lights, instant_radiosity, read_environment,
                            rectangle_emitter, sky_image, sphere_emitter)
     from ._tree import LightTree, build_tree, tree_for, tree_stats
-    from ._tune import TuneResult, tune
+    from ._tune import TuneResult, method_seconds, tune

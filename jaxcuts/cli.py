@@ -1,15 +1,20 @@
 """The `jaxcuts` command line.
 
-    jaxcuts render SCENE [-o out.exr] [--method M] [--width W --height H] [--seed S] [--spp N]
-                         [--stats out.json] [--quiet] [-D key=value ...]
-    jaxcuts bench {build,lightcuts,table2,fig4,fig6} [...]
+    jaxcuts render SCENE [-o out.exr|.hdr|.pfm|.png] [--method M] [--width W --height H] [--seed S]
+                         [--spp N] [--stats out.json] [--quiet] [-D key=value ...]
+    jaxcuts bench {build,lightcuts,table2,fig4,fig6,pareto} [...]
     jaxcuts fetch [NAME ...] [--list]
     jaxcuts batch SWEEP --out DIR [--workers N] [--scheduler ADDRESS]
     jaxcuts report DIR
     jaxcuts tune SCENE
 
-Bad input (a broken scene, an invalid parameter) prints one line ``jaxcuts: error: ...`` and exits
-with status 2, without a traceback.
+Bad input (a broken scene, an invalid parameter, an output extension outside ``.exr``, ``.hdr``,
+``.pfm``, ``.png``) prints one line ``jaxcuts: error: ...`` and exits with status 2, without a
+traceback, before any rendering.
+
+JAX's persistent compilation cache is on under ``$JAXCUTS_CACHE/jax`` (``~/.cache/jaxcuts/jax``)
+unless ``JAXCUTS_COMPILE_CACHE=0`` or a JAX cache directory of the user's is configured
+(`jaxcuts._config.maybe_enable_compilation_cache`).
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("scene", help="scene file (TOML)")
-    p.add_argument("-o", "--output", help="output EXR (default: SCENE_NAME.exr); a PNG preview is written beside it")
+    p.add_argument("-o", "--output",
+                   help="output image, format by extension: .exr (linear, with per-pixel maps), .hdr, .pfm "
+                        "(linear) or .png (tone-mapped); default SCENE_NAME.exr; a PNG preview and a cut-size "
+                        "map are written beside it unless --no-png")
     p.add_argument("-m", "--method", default="lightcuts",
                    help="exact | lightcuts | spatial | reconstruction | coherent (default: lightcuts)")
     p.add_argument("--width", type=int, help="image width (overrides the scene camera)")
@@ -57,10 +65,13 @@ def _cmd_render(args) -> int:
         if args.threads < 1:
             raise SceneError(f"--threads: must be at least 1, got {args.threads}")
         os.environ["JAXCUTS_THREADS"] = str(args.threads)
-    from ._config import enable_compilation_cache
+    from ._io import output_format, save_result, write_json
 
-    enable_compilation_cache()
-    from ._io import save_result, write_json
+    out = Path(args.output) if args.output else Path(f"{Path(args.scene).stem}.exr")
+    output_format(out)  # an unsupported extension fails here, before anything is loaded
+    from ._config import maybe_enable_compilation_cache
+
+    maybe_enable_compilation_cache()
     from ._loader import load_scene
     from ._render import check_options, get_method, render
 
@@ -76,7 +87,6 @@ def _cmd_render(args) -> int:
                     grid_res=args.grid_res, angle_deg=args.angle_deg, seed=args.seed, spp=args.spp,
                     width=args.width, height=args.height, progress=not args.quiet)
     result.stats["time_scene_load_s"] = t_load
-    out = Path(args.output) if args.output else Path(f"{Path(args.scene).stem}.exr")
     written = save_result(result, out, png=not args.no_png)
     if args.stats:
         write_json(args.stats, result.stats)
@@ -90,11 +100,11 @@ def _cmd_render(args) -> int:
             parts.append(f"steps {s['search_steps_mean']:.1f}")
         parts.append(f"{s.get('shadow_rays', 0):,} shadow rays")
         print("jaxcuts: " + ", ".join(parts), file=sys.stderr)
-        print("jaxcuts: wrote " + ", ".join(str(p) for p in written.values()), file=sys.stderr)
+        print("jaxcuts: wrote " + ", ".join(str(p) for p in dict.fromkeys(written.values())), file=sys.stderr)
     return 0
 
 
-_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6")
+_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6", "pareto")
 
 
 def _cmd_bench(args) -> int:
@@ -115,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"jaxcuts {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    r = sub.add_parser("render", help="render a scene to EXR (+ PNG preview)")
+    r = sub.add_parser("render", help="render a scene to EXR, HDR, PFM or PNG (+ PNG preview)")
     _add_render_args(r)
     r.set_defaults(func=_cmd_render)
 
