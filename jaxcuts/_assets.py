@@ -3,10 +3,10 @@
 Real assets arrive as OBJ files whose faces are grouped by ``usemtl`` material, with a ``.mtl``
 file beside them. `load_mesh_file` reads them with trimesh (``group_material=True``: one trimesh
 per material), keeps each group as its own `Mesh` named after its material, and maps the MTL
-material to the two BRDFs of DESIGN.md §1. `find_groups` picks groups by name (lanterns, lamps,
+material to the two BRDFs of docs/design.md §1. `find_groups` picks groups by name (lanterns, lamps,
 lights) so a scene can turn them into area emitters.
 
-MTL -> jaxcuts material (``material_map="auto"``), written down as DESIGN.md asks:
+MTL -> jaxcuts material (``material_map="auto"``), written down as docs/design.md asks:
 
 1. ``Kd`` (diffuse colour); when a ``map_Kd`` texture exists and loads, ``Kd`` is multiplied by
    the texture's mean colour, decoded from sRGB to linear (a texture is an sRGB image); the
@@ -21,7 +21,7 @@ MTL -> jaxcuts material (``material_map="auto"``), written down as DESIGN.md ask
    so that the sum is 0.95 (the lobe's normalisation ``(n + 8) / (8 pi)`` makes its directional
    albedo about ``specular``).
 4. ``Ke`` (emission), the MTL name and the raw values are kept in ``mesh.mtl`` (a dict) for the
-   scene to use; emission is not a material here (emitters are lights, DESIGN.md §1).
+   scene to use; emission is not a material here (emitters are lights, docs/design.md §1).
 
 Groups without an MTL material (PLY and other files, OBJ without ``mtllib``, or a material with
 neither ``Kd`` nor a loadable ``map_Kd``) get `default_material`.

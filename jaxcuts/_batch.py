@@ -47,7 +47,7 @@ Sweep file
 Job identity: ``job_id`` is the first 16 hex digits of the SHA-256 of the canonical JSON (sorted
 keys, no spaces) of the job's parameters: the scene as written in the sweep (a normalised relative
 path or a factory spec), the merged overrides, the method, the render parameters, the method's
-options and the accuracy spec. Choices (DESIGN.md is silent):
+options and the accuracy spec. Choices (docs/design.md is silent):
 
 - Parameters a method ignores are set to ``null`` before hashing (exact ignores ``error_ratio``,
   ``max_cut``, ``grid_res``, ``angle_deg``; lightcuts and the image-coherence baselines ignore

@@ -23,7 +23,7 @@ All functions broadcast over leading axes (points x nodes), take vectors on the 
 bound (so the node is refined), a box entirely behind the surface gets 0, and degenerate boxes,
 normals along an axis, zero distances and zero intensities are handled explicitly.
 
-Choices where DESIGN.md is silent:
+Choices where docs/design.md is silent:
 
 - *Cosine over a box* (`max_cos_box`): the minimum of two valid upper bounds, (a) Lightcuts' trick:
   the box, expressed in an orthonormal frame with `z` along the axis, is bounded by its rotated
@@ -311,7 +311,7 @@ def M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max):
     """Upper bound (RGB) of ``f(wi, wo) max(0, n . wi)`` over the cluster's directions `wi`.
 
     Diffuse ``albedo / pi * maxcos``; Blinn-Phong
-    ``(albedo / pi + specular (e + 8) / (8 pi) maxcos_h^e) maxcos`` (DESIGN.md §1 materials).
+    ``(albedo / pi + specular (e + 8) / (8 pi) maxcos_h^e) maxcos`` (docs/design.md §1 materials).
 
     **Returns:** (..., 3) float32.
     """

@@ -1,6 +1,6 @@
-"""Baselines that exploit *image* coherence: reconstruction cuts and coherent lightcuts (DESIGN.md §5).
+"""Baselines that exploit *image* coherence: reconstruction cuts and coherent lightcuts (docs/design.md §5).
 
-The paper compares its spatial clustering (DESIGN.md §4) with two methods that share cut-search work
+The paper compares its spatial clustering (docs/design.md §4) with two methods that share cut-search work
 between neighbouring *pixels* rather than neighbouring points in space (its §2 and §4.2, figure 6):
 
 - **Reconstruction cuts** (Walter et al., "Lightcuts", SIGGRAPH 2005, §5; the paper's [2]):
@@ -17,14 +17,14 @@ is the shared vectorized one of `jaxcuts._cuts.search` (never a fork): a restric
 `image_coherence` is the paper's measure of image coherence (figure 6): the visible triangles'
 total area over their total projected area.
 
-Conventions shared by the two methods (choices where DESIGN.md is silent):
+Conventions shared by the two methods (choices where docs/design.md is silent):
 
 - *Pixels and samples.* The block structure lives on pixels. A block's corner (or centre) *sample*
   is the first camera sample of that pixel (the pixel centre when ``spp == 1``); every shading point
   (all samples of all pixels) is then handled with its pixel's block. When a render asks for a
   pixel subset, the corner pixels that are not in it are traced here (counted in
   ``extra_camera_rays``); their radiance is not returned.
-- *Statistics* follow Lightcuts (DESIGN.md §3): per point ``cut_size``, ``search_steps`` (node bound
+- *Statistics* follow Lightcuts (docs/design.md §3): per point ``cut_size``, ``search_steps`` (node bound
   evaluations, plus, for reconstruction cuts, the nodes of the merged corner cuts a pixel takes
   over: see `render_reconstruction`), ``shadow_rays``; work shared by several points (a corner's
   search, a block's search) is charged to the points it serves as described in each method, so the
@@ -187,7 +187,7 @@ def _shade_tile(tarr, node, vis, x, n, wo, albedo, specular, exponent):
 
 
 def shade_cuts(tree, lights, points, materials, nodes, visible) -> np.ndarray:
-    """Radiance of fixed cuts: ``sum_C f G V I_C`` at each node's representative (DESIGN.md §3).
+    """Radiance of fixed cuts: ``sum_C f G V I_C`` at each node's representative (docs/design.md §3).
 
     **Arguments:** `points` (n shading points); `nodes` (n, K) int node ids, -1 empty; `visible`
     (n, K) bool. Evaluated in JAX in tiles of static, power-of-two shape.
@@ -380,7 +380,7 @@ def render_reconstruction(ctx):
 
     **Statistics.** Per point: ``cut_size`` (``|L|`` or the searched cut); ``search_steps``: bound
     evaluations of the searches, and for an interpolated point the ``|L|`` nodes it takes over and
-    evaluates (as DESIGN.md §4 counts the nodes of an initial cut); ``shadow_rays``. A corner's
+    evaluates (as docs/design.md §4 counts the nodes of an initial cut); ``shadow_rays``. A corner's
     search is charged to its own first sample. ``interpolated`` (0/1), ``culled`` and
     ``mixed_visibility`` (node counts) per point; stats ``blocks``, ``blocks_agreeing``,
     ``interpolated_fraction``, ``corner_points``, ``shadow_rays_corner_retrace`` (0 now; with a

@@ -3,7 +3,7 @@
 Rays are numpy float32 arrays traced outside `jit`. embreex releases the GIL but traces one ray at
 a time, so large batches are split into chunks traced on a small thread pool (one thread per core).
 
-Conventions (DESIGN.md §1): a shadow ray starts at ``x + eps n`` with ``eps = 1e-4 * scene
+Conventions (docs/design.md §1): a shadow ray starts at ``x + eps n`` with ``eps = 1e-4 * scene
 diagonal`` and stops ``eps`` short of the light; directional lights test the half-line.
 """
 
@@ -170,7 +170,7 @@ class Tracer:
 
     def shadow_rays(self, x: np.ndarray, n: np.ndarray, kind: np.ndarray, lpos: np.ndarray,
                     lnormal: np.ndarray):
-        """Shadow-ray origins, unit directions and lengths from points to lights (DESIGN.md §1).
+        """Shadow-ray origins, unit directions and lengths from points to lights (docs/design.md §1).
 
         float32 throughout, with in-place updates (a few temporaries of the batch's size)."""
         origin = np.multiply(np.asarray(n, np.float32), self.eps, dtype=np.float32)
@@ -224,7 +224,7 @@ class LightVisibility:
     (the `visibility_fn` of `jaxcuts._cuts.search`).
 
     It also exposes its `tracer`: the search then builds the shadow rays of each pass in its own
-    kernels (`ray_epsilon` is the offset ``eps`` of DESIGN.md §1) and hands them to
+    kernels (`ray_epsilon` is the offset ``eps`` of docs/design.md §1) and hands them to
     `Tracer.unoccluded`, which skips the numpy construction of `shadow_rays`.
     """
 

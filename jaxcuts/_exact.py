@@ -1,4 +1,4 @@
-"""`method="exact"`: the sum over every light with visibility (the ground truth, DESIGN.md §1).
+"""`method="exact"`: the sum over every light with visibility (the ground truth, docs/design.md §1).
 
 Points and lights are processed in fixed-size tiles (points x lights) so memory stays bounded and
 the JAX kernel compiles once: the unshadowed contributions of a tile are computed in JAX, shadow

@@ -11,7 +11,7 @@ A scanline is either *flat* (``4 W`` bytes) or *new-style run-length encoded*: t
 ``2, 2, W >> 8, W & 255`` and then each of the four channels in turn as runs (a count byte
 ``> 128`` repeats the next byte ``count - 128`` times; otherwise ``count`` literal bytes follow).
 
-Choices where the format leaves room (written down as DESIGN.md asks):
+Choices where the format leaves room (written down as docs/design.md asks):
 
 - decoding adds the half-step (``+ 0.5``) as Radiance's ``colr_color`` does, so that a
   round trip is unbiased; the error of a component is at most ``2^-8`` times the largest

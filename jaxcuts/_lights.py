@@ -1,4 +1,4 @@
-"""Point lights of three kinds, as flat structure-of-arrays (DESIGN.md §1).
+"""Point lights of three kinds, as flat structure-of-arrays (docs/design.md §1).
 
 | kind | `position` | `normal` | `intensity` |
 | --- | --- | --- | --- |

@@ -16,7 +16,7 @@ files but flat and typed::
     width = 640               # default 640, in [1, 16384]
     height = 480              # default 480
 
-    [materials.white]         # DESIGN.md §1
+    [materials.white]         # docs/design.md §1
     type = "diffuse"          # "diffuse" | "blinnphong"
     albedo = [0.73, 0.73, 0.73]                 # RGB in [0, 1] or one grey number
     [materials.glossy]
@@ -91,7 +91,7 @@ files but flat and typed::
     clamp = 20                # optional: VPL luminance at most clamp x the mean
     seed = 1
 
-Conventions and choices (DESIGN.md is silent on these):
+Conventions and choices (docs/design.md is silent on these):
 
 - **Emitters are not geometry.** Area emitters, environment maps and VPLs are point / directional
   lights only: they do not occlude and the camera does not see them. Put a fixture (a thin box) just

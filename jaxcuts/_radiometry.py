@@ -1,4 +1,4 @@
-"""The radiometry of DESIGN.md §1 as pure, broadcasting JAX functions.
+"""The radiometry of docs/design.md §1 as pure, broadcasting JAX functions.
 
 Every renderer (exact sum, cut estimates, differentiable shading) calls `contribution`, so images,
 statistics and gradients agree by construction. Visibility is an input, never computed here.
@@ -59,7 +59,7 @@ def light_geometry(x, kind, lpos, lnormal):
 
 
 def contribution(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lintensity, visible=1.0):
-    """Radiance towards `wo` from one point light at shading point `x` (DESIGN.md §1 table).
+    """Radiance towards `wo` from one point light at shading point `x` (docs/design.md §1 table).
 
     ``f(wi, wo) * max(0, n.wi) * G * I * V``; all arguments broadcast against each other.
     """

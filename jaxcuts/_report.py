@@ -3,13 +3,13 @@
 Rows are grouped by scene, method and parameters, all but the seed (the medians run over seeds and
 any other repetition). For each group the table gives the medians of cut size, search steps,
 over-split nodes, render time (``time_total_s``) and, when the sweep asked for accuracy, the
-relative luminance error (mean and p95 over the sampled pixels, DESIGN.md §3).
+relative luminance error (mean and p95 over the sampled pixels, docs/design.md §3).
 
 Against Lightcuts: a group is compared with the Lightcuts group of the same scene, overrides,
 resolution, samples, ``error_ratio`` and ``max_cut`` (method options such as ``block_size`` are
 ignored in the match). With ``c, a`` Lightcuts' search steps and time and ``d, b`` the method's,
 the table gives the plain ratios ``c/d`` and ``a/b`` and the paper's "steps saved" ``(c - d)/d``
-and "speed-up" ``(a - b)/b`` (Table 2 of the paper; DESIGN.md §4).
+and "speed-up" ``(a - b)/b`` (Table 2 of the paper; docs/design.md §4).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Scenes: meshes, materials, the pinhole camera and the container that ties them to lights.
 
-Everything here is plain numpy on the way in and out (DESIGN.md §6-7). A `Scene` also carries
+Everything here is plain numpy on the way in and out (docs/design.md §6-7). A `Scene` also carries
 caches (Embree scene, light tree, compiled functions) so that a second render of the same scene
 with other parameters rebuilds nothing; the caches are keyed by what they depend on.
 """
@@ -59,7 +59,7 @@ class Diffuse:
 
 @dataclasses.dataclass(frozen=True)
 class BlinnPhong:
-    """Diffuse plus a normalised Blinn-Phong lobe (DESIGN.md §1).
+    """Diffuse plus a normalised Blinn-Phong lobe (docs/design.md §1).
 
     ``f = albedo/pi + specular * (exponent + 8) / (8 pi) * max(0, n.h)^exponent``.
     """
@@ -353,7 +353,7 @@ class Scene:
 
     @property
     def ray_epsilon(self) -> float:
-        """Shadow-ray offset, ``1e-4 * scene diagonal`` (DESIGN.md §1)."""
+        """Shadow-ray offset, ``1e-4 * scene diagonal`` (docs/design.md §1)."""
         return 1e-4 * self.diagonal
 
     def with_camera(self, camera: Camera) -> "Scene":

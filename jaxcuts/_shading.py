@@ -1,4 +1,4 @@
-"""Differentiable shading with the cuts held fixed (DESIGN.md §3, §6).
+"""Differentiable shading with the cuts held fixed (docs/design.md §3, §6).
 
 A render with Lightcuts (or the spatial method) chooses, per shading point `x`, a cut of the light
 tree and traces one shadow ray per cut node. Holding those discrete choices fixed -- the cut's nodes

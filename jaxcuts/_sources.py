@@ -1,4 +1,4 @@
-"""Light sources turned into point lights (DESIGN.md §1, "Light sources are turned into point lights").
+"""Light sources turned into point lights (docs/design.md §1, the list of light sources).
 
 Lightcuts (Walter et al. 2005, §2) renders every kind of illumination as a large set of point
 lights; this module makes them:

@@ -1,4 +1,4 @@
-"""The light tree: a forest of binary trees of point lights in flat arrays (DESIGN.md §2).
+"""The light tree: a forest of binary trees of point lights in flat arrays (docs/design.md §2).
 
 A node is a *cluster* of lights of one kind. Each node stores what the cut search needs to bound and
 estimate the cluster's contribution (Walter et al., "Lightcuts", SIGGRAPH 2005, §4):
@@ -487,7 +487,7 @@ def _build(lights: Lights, scene_diagonal: float, seed: int, cluster, progress: 
 
 def build_tree(lights: Lights, *, scene_diagonal: float, seed: int = 0, progress: bool = False,
                radius: int = 8, normal_weight: float = 1.0) -> LightTree:
-    """Build the light forest of `lights` bottom-up on the Lightcuts size metric (DESIGN.md §2).
+    """Build the light forest of `lights` bottom-up on the Lightcuts size metric (docs/design.md §2).
 
     **Arguments:**
 
@@ -512,7 +512,7 @@ def build_tree(lights: Lights, *, scene_diagonal: float, seed: int = 0, progress
     choose each other merge, the new cluster taking the left one's place. Equal costs are broken by
     a hash of the pair, so the choice is consistent and deterministic.
 
-    Choices where DESIGN.md is silent: the metric's `I` adds ``1e-6`` times the kind's mean light
+    Choices where docs/design.md is silent: the metric's `I` adds ``1e-6`` times the kind's mean light
     luminance per light (so black lights still cluster by geometry; the stored `metric` uses the
     true luminance); directional lights use ``I alpha^2`` on the box of their directions; the
     merged cone is the smallest cone containing both children's cones (the union of pbrt-v4's

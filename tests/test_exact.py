@@ -14,7 +14,7 @@ def _scene(seed=0):
 
 
 def _brute_force(meshes, lights, p, n, wo, mats, diag):
-    """The DESIGN.md §1 table in float64 numpy, visibility by trimesh's own ray-triangle test."""
+    """The docs/design.md §1 table in float64 numpy, visibility by trimesh's own ray-triangle test."""
     tris = np.concatenate([m.vertices[m.faces] for m in meshes]).astype(np.float64)
     mesh = trimesh.Trimesh(tris.reshape(-1, 3), np.arange(len(tris) * 3).reshape(-1, 3), process=False)
     rmi = RayMeshIntersector(mesh)

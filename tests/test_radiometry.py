@@ -1,4 +1,4 @@
-"""Radiometry of DESIGN.md §1 against hand-computed cases: one light of each kind over a plane."""
+"""Radiometry of docs/design.md §1 against hand-computed cases: one light of each kind over a plane."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests of the light tree (DESIGN.md §2): structure, bounds, representatives, build quality."""
+"""Tests of the light tree (docs/design.md §2): structure, bounds, representatives, build quality."""
 
 import math
 
