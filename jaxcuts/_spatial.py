@@ -408,7 +408,8 @@ def _pack_rows(nodes: np.ndarray, keep: np.ndarray) -> np.ndarray:
 
 def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
                  error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
-                 threshold_scale: float = 1.0, progress: bool = False):
+                 threshold_scale: float = 1.0, searched: np.ndarray | None = None,
+                 progress: bool = False):
     """The initial cut of every cluster, searched at its representative (DESIGN.md §4.3).
 
     The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
@@ -425,23 +426,41 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
 
     **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
     `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion;
-    `threshold_scale` (>= 1 makes the cut coarser).
+    `threshold_scale` (>= 1 makes the cut coarser); `searched` (k,) bool: the clusters whose
+    representative is searched (default: all); the others get the tree's roots as their cut, at
+    no cost (the fallback of small clusters, see `spatial_search`'s `min_cluster`).
 
     **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
     """
     from ._cuts import SPLIT_FRACTION, search
 
-    reps = points.subset(clustering.representative)
-    corners = grid.corners(clustering.cell).astype(np.float32)
-    res = search(tree, lights, reps, materials, _no_visibility,
-                 error_ratio=error_ratio * float(threshold_scale),
-                 max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
-                 point_extra=corners, return_cut="nodes",
-                 split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
-                 progress=progress)
-    cut = _pack_rows(res.cut, res.cut >= 0)
-    return InitialCuts(cut=cut, size=res.cut_size.astype(np.int32),
-                       steps=res.search_steps.astype(np.int32)), res.stats
+    k = clustering.num_clusters
+    sel = np.arange(k) if searched is None else np.flatnonzero(searched)
+    roots = np.asarray(tree.roots, np.int32)
+    size = np.full(k, len(roots), np.int32)
+    steps = np.zeros(k, np.int32)
+    stats: dict = {}
+    rows = np.zeros((0, 1), np.int32)
+    if len(sel):
+        reps = points.subset(clustering.representative[sel])
+        corners = grid.corners(clustering.cell[sel]).astype(np.float32)
+        res = search(tree, lights, reps, materials, _no_visibility,
+                     error_ratio=error_ratio * float(threshold_scale),
+                     max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
+                     point_extra=corners, return_cut="nodes",
+                     split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
+                     progress=progress)
+        rows = _pack_rows(res.cut, res.cut >= 0)
+        size[sel] = res.cut_size
+        steps[sel] = res.search_steps
+        stats = res.stats
+    if len(sel) == k:
+        return InitialCuts(cut=rows, size=size, steps=steps), stats
+    cut = np.full((k, max(rows.shape[1], len(roots))), -1, np.int32)
+    cut[:, :len(roots)] = roots
+    cut[sel] = -1
+    cut[sel, :rows.shape[1]] = rows
+    return InitialCuts(cut=cut, size=size, steps=steps), stats
 
 
 def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility=False
@@ -671,9 +690,14 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     `over_split`: count both over-splits (True), only the paper's (``"paper"``) or none.
 
     Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
-    call are not padded to the widest cut of the image. Returns per-point arrays for `idx`.
+    call are not padded to the widest cut of the image. The groups (a large one split in parts)
+    are independent `search` calls of one thread each, run concurrently on
+    `jaxcuts._embree.num_threads` threads, the largest first: a group too small for the search's
+    own split would otherwise leave a core idle. A point's cut depends on no other point, so the
+    result does not depend on the threads. Returns per-point arrays for `idx`.
     """
-    from ._cuts import search
+    from ._cuts import PARALLEL_MIN_POINTS, search, tree_arrays
+    from ._embree import num_threads
 
     m = len(idx)
     out = dict(radiance=np.zeros((m, 3), np.float32), cut_size=np.zeros(m, np.int32),
@@ -686,42 +710,70 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     cid = cluster[idx]
     size = cuts.size[cid]
     width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
+    threads = num_threads()
+    tasks = []
     for wdt in np.unique(width):
         group_sel = np.nonzero(width == wdt)[0]
         # bounded memory: the final cuts and the over-split count hold (points, max cut) arrays
         # (int64 temporaries), so a call takes at most 2^23 frontier slots' worth of points
         step = max(4096, (1 << 23) // int(wdt))
-        for a in range(0, len(group_sel), step):
-            sel = group_sel[a:a + step]
-            # only the group's `wdt` columns are gathered (a row holds at most `wdt` nodes,
-            # packed to the left): a gather of the full width (up to `max_cut`) was 5.7 % of a
-            # warm temple render at 640x480
-            rows = cuts.cut[:, :wdt][cid[sel]]
-            if rows.shape[1] < wdt:
-                rows = np.pad(rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
-            pts = points.subset(idx[sel])
-            res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
-                         max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
-                         return_cut=return_cut or ("nodes" if over_split else False),
-                         progress=progress)
-            _add_stats(acc, res.stats)
-            for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
-                out[k][sel] = getattr(res, k)
-            if over_split:
-                t0 = time.perf_counter()
-                # the paper's count alone (for `over_split_target`): the points `idx[::COUNT_STRIDE]`
-                pick = slice(None) if over_split is True else np.nonzero(sel % COUNT_STRIDE == 0)[0]
-                paper, every = over_split_counts(tree, lights,
-                                                 pts if over_split is True else pts.subset(pick),
-                                                 materials, res.cut[pick], res.radiance[pick],
-                                                 error_ratio, start=rows[pick],
-                                                 every=over_split is True)
-                out["over_split"][sel[pick]] = paper
-                if every is not None:
-                    out["over_split_all"][sel] = every
-                acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + time.perf_counter() - t0
-            if return_cut:
-                cut_parts.append((idx[sel], res.cut, res.cut_bound))
+        if threads > 1:  # parts for every thread where the group is large enough
+            parts = max(1, min(threads, len(group_sel) // PARALLEL_MIN_POINTS))
+            step = min(step, -(-len(group_sel) // parts))
+        tasks += [(int(wdt), group_sel[a:a + step]) for a in range(0, len(group_sel), step)]
+
+    def one(task):
+        wdt, sel = task
+        # only the group's `wdt` columns are gathered (a row holds at most `wdt` nodes,
+        # packed to the left): a gather of the full width (up to `max_cut`) was 5.7 % of a
+        # warm temple render at 640x480
+        rows = cuts.cut[:, :wdt][cid[sel]]
+        if rows.shape[1] < wdt:
+            rows = np.pad(rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+        pts = points.subset(idx[sel])
+        res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
+                     max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
+                     return_cut=return_cut or ("nodes" if over_split else False),
+                     progress=progress, threads=1)
+        for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
+            out[k][sel] = getattr(res, k)
+        t_over = 0.0
+        if over_split:
+            t0 = time.perf_counter()
+            # the paper's count alone (for `over_split_target`): the points `idx[::COUNT_STRIDE]`
+            pick = slice(None) if over_split is True else np.nonzero(sel % COUNT_STRIDE == 0)[0]
+            paper, every = over_split_counts(tree, lights,
+                                             pts if over_split is True else pts.subset(pick),
+                                             materials, res.cut[pick], res.radiance[pick],
+                                             error_ratio, start=rows[pick],
+                                             every=over_split is True)
+            out["over_split"][sel[pick]] = paper
+            if every is not None:
+                out["over_split_all"][sel] = every
+            t_over = time.perf_counter() - t0
+        part = (idx[sel], res.cut, res.cut_bound) if return_cut else None
+        return res.stats, t_over, part
+
+    tasks.sort(key=lambda t: -len(t[1]) * t[0])  # the largest first
+    t0 = time.perf_counter()
+    if threads > 1 and len(tasks) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        tree_arrays(tree, lights)  # the cached device arrays, before the threads race for them
+        with ThreadPoolExecutor(min(threads, len(tasks))) as pool:
+            done = list(pool.map(one, tasks))
+    else:
+        done = [one(t) for t in tasks]
+    wall = time.perf_counter() - t0
+    # stage times as shares of the wall time, in proportion to the tasks' seconds (as `search`)
+    busy = sum(st["time_cuts_total_s"] + t_over for st, t_over, _ in done)
+    share = wall / busy if busy > 0 and len(done) > 1 and threads > 1 else 1.0
+    for st, t_over, part in done:
+        _add_stats(acc, {k: v * share if k in _TIME_KEYS else v for k, v in st.items()})
+        if over_split:
+            acc["time_over_split_s"] = acc.get("time_over_split_s", 0.0) + t_over * share
+        if part is not None:
+            cut_parts.append(part)
     return out, cut_parts
 
 
@@ -1160,10 +1212,24 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
         kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, int(k), float(budget), cache)
     kk = max(min(int(kc.max()) if len(kc) else 1, table.shape[1]), 1)
     near = _nearest_slots(pos[later], pos[samples], cand, kk, kc[row])
-    uniq, group = np.unique(near, axis=0, return_inverse=True)
-    group = group.reshape(-1)
+    uniq, group = _unique_rows(near)
     rows = _meets(tree, sample_cut, uniq, quorum, packed=True)
     return rows, group, kc[row]
+
+
+def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(a, axis=0, return_inverse=True)`` for a 2-D integer array, the same rows in the
+    same (lexicographic) order, by `np.lexsort` on the columns: about 4x faster than the
+    void-view sort of `np.unique` on the later points' nearest samples."""
+    if len(a) == 0:
+        return a[:0], np.zeros(0, np.int64)
+    order = np.lexsort(a.T[::-1])
+    s = a[order]
+    new = np.ones(len(a), bool)
+    new[1:] = np.any(s[1:] != s[:-1], axis=1)
+    inverse = np.empty(len(a), np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return s[new], inverse
 
 
 @njit
@@ -1415,8 +1481,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    local: int | None = None, threshold_scale: float | None = None,
                    sample_share: float | None = None, prune: bool | None = None,
                    local_budget: float | None = None, over_split_target: float | None = None,
-                   over_split: bool = True, return_cut: bool = False,
-                   progress: bool = False) -> SpatialResult:
+                   min_cluster: int | None = None, over_split: bool = False,
+                   return_cut: bool = False, progress: bool = False) -> SpatialResult:
     """The paper's cut search for every shading point (DESIGN.md §4).
 
     **Arguments:**
@@ -1486,6 +1552,11 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       `search_steps` and in `SpatialResult.prune_steps`). Without it the over-split nodes of the
       representative's coarsened cut pass into every meet made from the samples, and so into
       every later point.
+    - `min_cluster` (default `DEFAULT_MIN_CLUSTER`; 0: off): the fallback of clusters too small to
+      pay for their representative and samples. The points of a cluster of fewer points are
+      searched from the tree's roots, as Lightcuts does, in the same search call as the last wave
+      (no pass of their own), and its representative is not searched. Decided from the cluster
+      sizes alone, before any search; ``stats["fallback_points"]`` counts those points.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
     - `return_cut`: keep every point's final cut (`SpatialResult.cut`).
@@ -1619,6 +1690,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         raise ValueError(f"local: must be a non-negative integer, got {local!r}")
     if not 0.0 < q <= 1.0:
         raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
+    min_cl = DEFAULT_MIN_CLUSTER if min_cluster is None else int(min_cluster)
+    if min_cl < 0:
+        raise ValueError(f"min_cluster: must be a non-negative integer, got {min_cluster!r}")
     n = len(points)
     stats: dict = {}
     t0 = time.perf_counter()
@@ -1657,12 +1731,20 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         wave = np.where(rank < first, 0, wave)
     else:
         wave = np.zeros(n, np.int64)
+    # the fallback: points of small clusters start from the roots, in the last wave
+    searched = clustering.size >= min_cl
+    fallback = ~searched[clustering.cluster] if n else np.zeros(0, bool)
+    wave[fallback & (wave > 0)] = 0
+    last_w = int(wave[~fallback].max(initial=0))
+    wave[fallback] = last_w
+    stats["fallback_points"] = int(fallback.sum())
+    roots_row = np.asarray(tree.roots, np.int32)
     # initial cuts at the representatives
     acc: dict = {}
     if clustering.num_clusters:
         initial, st = initial_cuts(tree, lights, points, materials, grid, clustering,
                                    error_ratio=error_ratio, max_cut=max_cut, split_fraction=sf,
-                                   threshold_scale=ts, progress=progress)
+                                   threshold_scale=ts, searched=searched, progress=progress)
     else:
         initial = InitialCuts(np.full((0, 1), -1, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32))
         st = {}
@@ -1705,14 +1787,24 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
             start_cuts, start_of = cuts, clustering.cluster
             if local_w and len(sub):
                 tc = time.perf_counter()
-                rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, sub,
-                                             samples, sample_cut, nloc, q, budget=b, cache=loo)
-                k_sum[0] += float(kp.sum())
-                k_sum[1] += len(kp)
+                fb = fallback[sub]
+                reg = sub[~fb]
+                rows = np.zeros((0, 1), np.int32)
+                start_of = np.zeros(n, np.int64)
+                if len(reg):
+                    rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, reg,
+                                                 samples, sample_cut, nloc, q, budget=b, cache=loo)
+                    k_sum[0] += float(kp.sum())
+                    k_sum[1] += len(kp)
+                    start_of[reg] = grp
+                if fb.any():  # the fallback's start: the roots, one more row
+                    wd = max(rows.shape[1], len(roots_row))
+                    rows = np.pad(rows, ((0, 0), (0, wd - rows.shape[1])), constant_values=-1)
+                    rows = np.concatenate([rows, np.pad(roots_row, (0, wd - len(roots_row)),
+                                                        constant_values=-1)[None]])
+                    start_of[sub[fb]] = len(rows) - 1
                 start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
                                          np.zeros(len(rows), np.int32))
-                start_of = np.zeros(n, np.int64)
-                start_of[sub] = grp
                 t_coarsen += time.perf_counter() - tc
             res, parts = _search_from_cuts(tree, lights, points, materials, visibility_fn, sub,
                                            start_cuts, start_of, error_ratio=error_ratio,
@@ -1845,7 +1937,8 @@ def render_spatial(ctx):
                          sample_share=opts.get("sample_share"), prune=opts.get("prune"),
                          local_budget=opts.get("local_budget"),
                          over_split_target=opts.get("over_split_target"),
-                         over_split=bool(opts.get("count_over_split", True)),
+                         min_cluster=opts.get("min_cluster"),
+                         over_split=bool(opts.get("count_over_split", False)),
                          progress=ctx.progress)
     cl = res.clustering
     final_steps = res.cuts_used[-1].steps if res.cuts_used else res.initial.steps
@@ -1879,3 +1972,4 @@ DEFAULT_SAMPLE_SHARE = 0.125
 DEFAULT_PRUNE = True
 DEFAULT_LOCAL_BUDGET = 1.5
 DEFAULT_OVER_SPLIT_TARGET = 2.0
+DEFAULT_MIN_CLUSTER = 8

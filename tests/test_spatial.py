@@ -168,7 +168,8 @@ def small_run():
         return tracer.visible(x, n, scene.lights, li)
 
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True, over_split=True,
+                         min_cluster=0)
     return scene, pts, tree, vis, res
 
 
@@ -205,6 +206,41 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     # coarser than the ordinary search at the representative, on average
     rep_cuts = res.cut_size[cl.representative]
     assert init.size.mean() < rep_cuts.mean()
+
+
+def test_small_clusters_fall_back_to_the_roots(small_run):
+    """Clusters under `min_cluster` points search no representative and start their points from
+    the roots, in the last wave: their cuts are Lightcuts' exactly, and every cut still meets the
+    criterion."""
+    from jaxcuts._cuts import search
+    from jaxcuts._spatial import DEFAULT_MIN_CLUSTER, spatial_search
+
+    scene, pts, tree, vis, base = small_run
+    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+    cl, init = res.clustering, res.initial
+    searched = cl.size >= DEFAULT_MIN_CLUSTER
+    assert searched.any() and (~searched).any()
+    k = len(tree.roots)
+    np.testing.assert_array_equal(init.cut[~searched, :k], np.broadcast_to(tree.roots, ((~searched).sum(), k)))
+    np.testing.assert_array_equal(init.steps[~searched], 0)
+    np.testing.assert_array_equal(init.cut[searched], base.initial.cut[searched, :init.cut.shape[1]])
+    fb = ~searched[res.cluster]
+    assert res.stats["fallback_points"] == int(fb.sum())
+    assert np.all(res.wave[fb] == res.wave.max()) and np.all(res.start_size[fb] == k)
+    lc = search(tree, scene.lights, pts.subset(np.nonzero(fb)[0]), scene.material_table, vis, max_cut=200)
+    np.testing.assert_array_equal(res.cut_size[fb], lc.cut_size)
+    np.testing.assert_array_equal(res.search_steps[fb], lc.search_steps)
+    np.testing.assert_allclose(res.radiance[fb], lc.radiance, rtol=1e-6)
+    _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res)
+    # every point in the fallback: Lightcuts
+    all_fb = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                            grid_res=6, angle_deg=15.0, max_cut=200, min_cluster=10 ** 6)
+    lc = search(tree, scene.lights, pts, scene.material_table, vis, max_cut=200)
+    np.testing.assert_array_equal(all_fb.cut_size, lc.cut_size)
+    assert all_fb.stats.get("initial_passes", 0) == 0 and all_fb.initial.steps.sum() == 0
+    with pytest.raises(ValueError, match="min_cluster"):
+        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, min_cluster=-1)
 
 
 def _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res, max_cut=200):
@@ -262,7 +298,7 @@ def test_progressive_coarsening_keeps_valid_cuts(small_run):
     scene, pts, tree, vis, base = small_run
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, coarsen="waves", waves=(1, 2),
-                         return_cut=True)
+                         return_cut=True, min_cluster=0)
     assert res.wave.max() == 2 and len(res.cuts_used) == 3
     for cuts in res.cuts_used:
         for k in range(0, res.clustering.num_clusters, 3):
@@ -291,7 +327,7 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
     scene = load_scene(path, width=64, height=48)
     exact = None
     for grid_res in (40, 8):
-        r = jc.render(scene, "spatial", grid_res=grid_res)
+        r = jc.render(scene, "spatial", grid_res=grid_res, count_over_split=True)
         if exact is None:  # the exact sum on 600 hit pixels (the slow part of this test)
             px = sample_pixels(r.gbuffer, 600, seed=0)
             exact = jc.render(scene, "exact", pixels=px).pixel_values
@@ -459,7 +495,7 @@ def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
     scene, pts, tree, vis, base = small_run
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, local=3, threshold_scale=2.0,
-                         return_cut=True)
+                         return_cut=True, min_cluster=0)
     rng = np.random.default_rng(2)
     for i in rng.choice(len(pts), size=min(100, len(pts)), replace=False):
         assert _covers_each_light_once(tree, res.cut[i]), i
@@ -484,7 +520,7 @@ def test_first_wave_sized_per_cluster_with_sample_share(small_run):
     scene, pts, tree, vis, base = small_run
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, sample_share=0.25, local=3,
-                         return_cut=True)
+                         return_cut=True, min_cluster=0)
     size = res.clustering.size
     # ceil(share * size) samples per cluster, at least `local` (or the cluster), at most 16
     want = np.minimum(np.clip(np.ceil(0.25 * size), 3, 16), size)
@@ -569,7 +605,8 @@ def test_pruned_samples_keep_valid_cuts_and_pay_their_evaluations(small_run):
     from jaxcuts._spatial import spatial_search
 
     scene, pts, tree, vis, base = small_run
-    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(3, 5), return_cut=True)
+    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(3, 5), return_cut=True,
+              min_cluster=0)
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          prune=True, **kw)
     plain = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
@@ -597,7 +634,7 @@ def test_later_waves_of_samples_are_spread_over_the_cluster(small_run):
     scene, pts, tree, vis, _ = small_run
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(2, 4),
-                         over_split=False)
+                         over_split=False, min_cluster=0)
     big = int(np.argmax(res.clustering.size))
     members = np.nonzero(res.cluster == big)[0]  # scan order
     size = len(members)
@@ -722,17 +759,17 @@ def test_over_split_target_end_to_end(small_run, monkeypatch):
 
     scene, pts, tree, vis, _ = small_run
     monkeypatch.setattr(_spatial, "PILOT_MIN", 32)
-    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True, min_cluster=0)
     off = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         over_split_target=0, **kw)
+                         over_split_target=0, over_split=True, **kw)
     tight = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           over_split_target=1e-3, **kw)
+                           over_split_target=1e-3, over_split=True, **kw)
     assert "over_split_budget" not in off.stats and tight.stats["pilot_points"] > 0
     assert len(tight.stats["pilot_over_split"]) == 1 and tight.stats["over_split_budget"] == 1.5
     for name in ("radiance", "cut_size", "search_steps", "over_split", "start_size"):
         np.testing.assert_array_equal(getattr(tight, name), getattr(off, name))
     loose = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           over_split_target=50.0, **kw)
+                           over_split_target=50.0, over_split=True, **kw)
     assert len(loose.stats["pilot_over_split"]) == 2 and loose.stats["over_split_budget"] > 1.5
     later = loose.wave == 1
     assert loose.start_size[later].mean() > off.start_size[later].mean()  # finer meets

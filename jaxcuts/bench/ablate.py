@@ -1,0 +1,112 @@
+"""`jaxcuts bench ablate`: the spatial method's options against Lightcuts, in wall time.
+
+Every mechanism of the spatial search must pay for itself in seconds. For each scene, Lightcuts and
+each variant of the spatial method (a named set of options on top of the defaults) are rendered in
+one process on the same scene object: one warm-up render each (compilation), then `--repeats`
+rounds in which every configuration renders once, in turn, so that a change of machine load hits
+all of them. Times are medians of the rounds (``time_total_s``); ``a/b`` is Lightcuts' median over
+the variant's. Accuracy (``--pixels`` > 0): mean and p95 relative luminance error against the exact
+sum on the same sampled hit pixels for every configuration.
+
+Variants are given as ``NAME:key=value,key=value`` (``default`` alone: the defaults), e.g.
+``--variants default noprune:prune=false fixed8:local_budget=0``.
+"""
+
+from __future__ import annotations
+
+import ast
+import statistics
+import time
+
+from ._common import (add_render_args, apply_quick, error_stats, loaded_scenes, markdown_table, parser,
+                      sample_pixels, write_results)
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``"name:a=1,b=false"`` -> ``("name", {"a": 1, "b": False})``; values are Python literals
+    (``true``/``false``/``none`` also accepted), anything else stays a string."""
+    name, _, rest = text.partition(":")
+    opts = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, val = item.partition("=")
+        if not eq:
+            raise SystemExit(f"jaxcuts bench ablate: variant {text!r}: {item!r} is not key=value")
+        low = val.strip().lower()
+        if low in ("true", "false", "none"):
+            opts[key.strip()] = {"true": True, "false": False, "none": None}[low]
+            continue
+        try:
+            opts[key.strip()] = ast.literal_eval(val.strip())
+        except (ValueError, SyntaxError):
+            opts[key.strip()] = val.strip()
+    return name, opts
+
+
+def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, pixels: int = 0,
+                  seed: int = 0, log=print) -> list[dict]:
+    """Rows (Lightcuts first, then every variant) for one scene."""
+    import jaxcuts as jc
+
+    configs = [("lightcuts", "lightcuts", {})] + [(n, "spatial", o) for n, o in variants]
+    times: dict[str, list[float]] = {n: [] for n, _, _ in configs}
+    last = {}
+    for n, m, o in configs:  # warm-up: compile
+        t0 = time.perf_counter()
+        last[n] = jc.render(scene, m, seed=seed, **o)
+        log(f"  {scene.name}: {n} warm-up {time.perf_counter() - t0:.1f} s")
+    for r in range(repeats):
+        for n, m, o in configs:
+            last[n] = jc.render(scene, m, seed=seed, **o)
+            times[n].append(last[n].stats["time_total_s"])
+        log(f"  {scene.name}: round {r + 1}/{repeats}: "
+            + ", ".join(f"{n} {times[n][-1]:.2f}" for n, _, _ in configs))
+    exact = px = None
+    if pixels > 0:
+        px = sample_pixels(last["lightcuts"].gbuffer, pixels, seed)
+        exact = jc.render(scene, "exact", pixels=px).pixel_values
+    a = statistics.median(times["lightcuts"]) if repeats else last["lightcuts"].stats["time_total_s"]
+    rows = []
+    for n, m, o in configs:
+        res = last[n]
+        t = statistics.median(times[n]) if repeats else res.stats["time_total_s"]
+        row = dict(scene=scene.name, resolution=f"{scene.camera.width}x{scene.camera.height}",
+                   variant=n, options=o, time_s=t, times=times[n], a_over_b=a / t,
+                   steps=res.stats["search_steps_mean"], cut=res.stats["cut_size_mean"],
+                   clusters=res.stats.get("clusters"),
+                   stages={k: v for k, v in res.stats.items() if k.startswith("time_")})
+        if exact is not None:
+            e = error_stats(res.image.reshape(-1, 3)[px], exact)
+            row.update(err=e.get("err_mean"), p95=e.get("err_p95"))
+        rows.append(row)
+    return rows
+
+
+COLUMNS = [("scene", "scene", ""), ("resolution", "size", ""), ("variant", "variant", ""),
+           ("time_s", "s (median)", ".3f"), ("a_over_b", "LC s / s", ".3f"), ("steps", "steps", ".1f"),
+           ("cut", "cut", ".1f"), ("err", "err", ".2%"), ("p95", "p95", ".2%")]
+
+
+def main(argv=None) -> int:
+    p = parser("ablate", __doc__.splitlines()[0])
+    add_render_args(p, quick_pixels=0, repeats=3)
+    p.set_defaults(pixels=0)
+    p.add_argument("--variants", nargs="+", default=["default"],
+                   help="spatial variants NAME[:key=value,...] (default: the defaults)")
+    args = apply_quick(p.parse_args(argv))
+    variants = [parse_variant(v) for v in args.variants]
+    rows = []
+    for scene in loaded_scenes(args):
+        rows += measure_scene(scene, variants, repeats=args.repeats, pixels=args.pixels, seed=args.seed,
+                              log=lambda m: print(m, flush=True))
+        print(markdown_table([r for r in rows if r["scene"] == scene.name], COLUMNS), flush=True)
+    print()
+    print(markdown_table(rows, COLUMNS))
+    write_results(args.out, dict(benchmark="ablate", width=args.width, height=args.height,
+                                 repeats=args.repeats, variants=args.variants, rows=rows))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main(sys.argv[1:]))
