@@ -5,9 +5,9 @@ default lightcuts, spatial, reconstruction and coherent) at each error ratio (`-
 0.5 %, 1 %, 2 % and 4 %), one render is timed warm and its error measured against the exact sum:
 
 - **time**: ``time_total_s`` of `jaxcuts.render` (camera rays, cut search, shadow rays, shading),
-  the median of `--repeats` renders that compiled nothing (``compile_s == 0``). Each method renders
-  once at the first ratio to compile; a timed render that still compiled (a new static shape) is
-  rendered again, up to three times, and only renders that compiled nothing are kept.
+  the median of `--repeats` (default 2) timed renders. Every (method, ratio) renders once untimed
+  first (compilation, caches); a timed render that still compiled (``compile_s > 0``) is rendered
+  again, up to three times. Single renders on a shared machine vary by 10-30 %.
 - **error**: the relative luminance error per pixel against ``jaxcuts.render(scene, "exact",
   pixels=...)`` on `--pixels` hit pixels drawn with the seed (`jaxcuts.bench._common.error_stats`,
   docs/design.md §3): its mean and 95th percentile. The same pixels serve every method and ratio.
@@ -40,9 +40,11 @@ COLUMNS = [
 
 
 def _warm_render(scene, method: str, ratio: float, *, seed: int, repeats: int, log):
-    """The result of the last of `repeats` renders that compiled nothing, and their times."""
+    """One untimed render, then `repeats` renders that compiled nothing: the last result and the
+    times."""
     import jaxcuts as jc
 
+    jc.render(scene, method, error_ratio=ratio, seed=seed)  # compile, fill the caches
     times, result = [], None
     for _ in range(repeats):
         for _attempt in range(3):
@@ -57,20 +59,20 @@ def _warm_render(scene, method: str, ratio: float, *, seed: int, repeats: int, l
     return result, times
 
 
-def measure_scene(scene, *, methods=METHODS, ratios=RATIOS, pixels: int = 500, repeats: int = 1, seed: int = 0,
+def measure_scene(scene, *, methods=METHODS, ratios=RATIOS, pixels: int = 500, repeats: int = 2, seed: int = 0,
                   log=print) -> list[dict]:
     """One row per (method, ratio) for `scene` at its camera's resolution."""
+    import numpy as np
+
     import jaxcuts as jc
 
-    first = jc.render(scene, methods[0], error_ratio=ratios[0], seed=seed)  # compiles, gives the G-buffer
-    px = sample_pixels(first.gbuffer, pixels, seed)
+    gbuffer = jc.render(scene, "exact", pixels=np.array([0])).gbuffer  # the whole G-buffer, one pixel shaded
+    px = sample_pixels(gbuffer, pixels, seed)
     t0 = time.perf_counter()
     exact = jc.render(scene, "exact", pixels=px).pixel_values
     log(f"  {scene.name}: exact on {len(px)} pixels {time.perf_counter() - t0:.1f} s")
     rows = []
     for method in methods:
-        if method != methods[0]:  # `first` compiled the first method already
-            jc.render(scene, method, error_ratio=ratios[0], seed=seed)  # compile outside the timings
         for ratio in ratios:
             res, times = _warm_render(scene, method, ratio, seed=seed, repeats=repeats, log=log)
             err = error_stats(res.image.reshape(-1, 3)[px], exact)
@@ -145,7 +147,7 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--pixels", type=int, default=500, help="pixels checked against exact")
-    p.add_argument("--repeats", type=int, default=1, help="timed renders per point (median)")
+    p.add_argument("--repeats", type=int, default=2, help="timed renders per point (median; default 2)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=".", help="directory for pareto.json and pareto.png (default: .)")
     p.add_argument("--from-json", default=None, help="only redraw the plot of a pareto.json written before")
