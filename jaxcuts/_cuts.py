@@ -391,15 +391,14 @@ def _admit(pool: Pool, row, point, extra):
 
 
 @functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
-def _evaluate_frontier(tree: TreeArrays, node, prow, points, extra, eps, *, bound_fn, glossy: bool,
+def _evaluate_frontier(tree: TreeArrays, node, points, extra, eps, *, bound_fn, glossy: bool,
                        oriented: bool, rays: bool):
     """The initial frontiers' kernel: bounds ``(K,)``, estimates as visible (three ``(K,)``
     channels) and, with `rays`, the shadow rays (`_shadow_rays`) of flat (point, node) pairs:
-    `node` ``(K,)``, `prow` ``(K,)`` rows of the chunk's point columns `points` ``(16, P)``
-    (`_pack_points`, transposed) and of `extra` ``(P, ...)``."""
-    pcols = _point_columns(points, prow)
-    ex = None if bound_fn is None else extra[prow]
-    bnd, est, cols = _evaluate_flat(tree, node, pcols, ex, 1.0, bound_fn, glossy, oriented,
+    `node` ``(K,)``, the pairs' point columns `points` ``(16, K)`` (`_pack_points`, transposed)
+    and their `extra` ``(K, ...)`` (None without a `bound_fn`)."""
+    pcols = tuple(points[i] for i in range(16))
+    bnd, est, cols = _evaluate_flat(tree, node, pcols, extra, 1.0, bound_fn, glossy, oriented,
                                     return_columns=True)
     if not rays:
         return bnd, est, None
@@ -554,6 +553,11 @@ class _Search:
         self.bound_fn = bound_fn
         # Static specialisations of the kernels (exact: the dropped terms are zero).
         self.point_glossy = np.any(pts[4] > 0, axis=1)
+        if bound_fn is not None:
+            # a custom bound (the spatial method's initial cuts, a few points) takes the glossy
+            # kernel for every point, exact for diffuse ones too, and only the small pair calls
+            # (`_pair_chunks`): two compilations instead of eight
+            self.point_glossy[:] = True
         self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
         self.use_visibility = bool(use_visibility)
         if return_cut not in (False, True, "nodes", "bounds"):
@@ -656,14 +660,15 @@ class _Rows:
         self.bound[r] = 0.0  # free slots hold bound 0
 
 
-def _pair_chunks(m: int, big: int = PAIR_CALL):
+def _pair_chunks(m: int, big: int = PAIR_CALL, small_only: bool = False):
     """Split `m` pairs into kernel calls of two static sizes: `big` pairs, and up to 8 calls of
     ``big / 16`` for the remainder (two compiled variants per kernel, about 1 s of compilation
     each; at most ``big / 16`` padded pairs per call group, or ``big / 2`` where one big call
-    replaces more than 8 small ones). Yields ``(start, stop, size)``."""
+    replaces more than 8 small ones; `small_only`: the small calls alone, one variant). Yields
+    ``(start, stop, size)``."""
     small = big // 16
     a = 0
-    while m - a > 8 * small:
+    while m - a > 8 * small and not small_only:
         yield a, min(m, a + big), big
         a += big
     while a < m:
@@ -763,7 +768,7 @@ def _run_pool(s: _Search, q: list[_Batch], h: _Rows, overflow: list, last: bool)
             # diffuse rows' pairs come first: the kernel without the glossy lobe (several times
             # cheaper) takes them, the glossy one the rest, each on contiguous runs
             for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, m)):
-                for a, e, size in _pair_chunks(hi - lo):
+                for a, e, size in _pair_chunks(hi - lo, small_only=s.bound_fn is not None):
                     a, e, k = a + lo, e + lo, e - a
                     bb, ee, ray = clock.jax(
                         _apply, s.pool, s.tarr, _pad_rows(pb[a:e].astype(np.int32), size),
@@ -986,17 +991,17 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
             r_org = _scratch("ray_org", (npair, 3), np.float32)
             r_dir = _scratch("ray_dir", (npair, 3), np.float32)
             r_len = _scratch("ray_len", npair, np.float32)
-        prows = _pow2(nc, 1024)
-        cpts = np.zeros((16, prows), np.float32)
-        cpts[:, :nc] = s.point[c0:c1].T
-        cpts = jnp.asarray(cpts)
-        cextra = jnp.asarray(_pad_rows(extra[c0:c1], prows))
         for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
-            for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
+            for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL, small_only=bound_fn is not None):
                 a, e, k = a + lo, e + lo, e - a
+                # the pairs' own point columns (gathered here): the kernel's shapes are the pair
+                # chunk's alone, not the chunk of points' (one compilation per point count was
+                # most of a cold spatial render's compile time)
+                rows = pi[a:e] + c0
                 bb, ee, ray = clock.jax(
                     _evaluate_frontier, tarr, _pad_rows(node0[a:e], size, -1),
-                    _pad_rows(pi[a:e], size), cpts, cextra, s.ray_eps,
+                    _pad_rows(s.point[rows], size).T, _pad_rows(extra[rows], size)
+                    if bound_fn is not None else None, s.ray_eps,
                     bound_fn=bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
                 bp[a:e] = np.asarray(bb)[:k]
                 for c in range(3):

@@ -475,19 +475,21 @@ def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility
 PAIR_TILE = 1 << 15
 
 
-def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int = PAIR_TILE):
+def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int | None = None):
     """Ordinary error bounds (luminance) of the nodes ``nodes[i, :]`` at shading point `i`.
 
     `nodes` is `(n, K)` int, -1 for none (bound 0). Only the filled (point, node) pairs are
-    evaluated, as flat lists of one fixed length `tile`, by the search's initial-frontier kernel
-    (`jaxcuts._cuts._evaluate_frontier`, on the points' attribute columns), so that any `(n, K)`
-    compiles once per power-of-two point count. Used for the over-split test and for progressive
-    coarsening.
+    evaluated, as flat lists of one fixed length `tile` (default: the search's large pair chunk),
+    by the search's initial-frontier kernel (`jaxcuts._cuts._evaluate_frontier`) with the
+    search's own static arguments, so that it reuses the search's compiled kernel (its shadow rays
+    are not read). Used for the over-split test and for the samples' needed cuts.
     """
     import jax.numpy as jnp
 
-    from ._cuts import _evaluate_frontier, _pack_points, _pad_rows, _pow2, tree_arrays
+    from ._cuts import PAIR_CALL, _evaluate_frontier, _pack_points, _pad_rows, tree_arrays
+    from ._lights import ORIENTED
 
+    tile = 2 * PAIR_CALL if tile is None else int(tile)
     nodes = np.asarray(nodes, np.int32)
     n, k = nodes.shape
     out = np.zeros((n, k), np.float32)
@@ -500,18 +502,14 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
                           np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
                           np.asarray(materials.specular, np.float32)[mat],
                           np.asarray(materials.exponent, np.float32)[mat])
-    cols = np.zeros((16, _pow2(n, 1024)), np.float32)
-    cols[:, :n] = packed.T
-    cols = jnp.asarray(cols)
-    extra = jnp.zeros((1, 1), jnp.float32)
+    oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
     node = nodes[r, c]
-    row = r.astype(np.int32)
     bound = np.empty(len(r), np.float32)
     for s in range(0, len(r), tile):
         e = min(len(r), s + tile)
-        b, _, _ = _evaluate_frontier(tarr, _pad_rows(node[s:e], tile, -1), _pad_rows(row[s:e], tile),
-                                     cols, extra, jnp.float32(0), bound_fn=None, glossy=True,
-                                     oriented=True, rays=False)
+        b, _, _ = _evaluate_frontier(tarr, _pad_rows(node[s:e], tile, -1),
+                                     _pad_rows(packed[r[s:e]], tile).T, None, jnp.float32(0),
+                                     bound_fn=None, glossy=True, oriented=oriented, rays=True)
         bound[s:e] = np.asarray(b)[:e - s]
     out[r, c] = bound
     return out
@@ -970,7 +968,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
                 stack_node[top + 1] = left[nd]
                 stack_split[top + 1] = sp
                 top += 2
-        out[g, :n_out].sort()
+        _sort_prefix(out[g], n_out)
         size[g] = n_out
         _mark_group(mark, cuts, members, g, False, packed)
     return out, size, bad
@@ -1217,6 +1215,20 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     return rows, group, kc[row]
 
 
+@njit
+def _sort_prefix(a, n):
+    """Sort ``a[:n]`` in place (Shell's sort, Ciura's gaps): numba's own ``ndarray.sort`` costs
+    a quicksort compilation per dtype (about 3 s each on a cold cache) for rows of at most a cut."""
+    for gap in (701, 301, 132, 57, 23, 10, 4, 1):
+        for i in range(gap, n):
+            v = a[i]
+            j = i
+            while j >= gap and a[j - gap] > v:
+                a[j] = a[j - gap]
+                j -= gap
+            a[j] = v
+
+
 def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(a, axis=0, return_inverse=True)`` for a 2-D integer array, the same rows in the
     same (lexicographic) order, by `np.lexsort` on the columns: about 4x faster than the
@@ -1261,7 +1273,7 @@ def _nearest_slots(pos, sample_pos, cand, kk, kr):
                     best = j
             taken[best] = True
             out[i, t] = cand[i, best] if d2[best] < np.inf else -1
-        out[i].sort()
+        _sort_prefix(out[i], kk)
     return out
 
 
@@ -1858,7 +1870,12 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                         np.pad(sample_cut, ((0, 0), (0, wd - sample_cut.shape[1])), constant_values=-1),
                         np.pad(wave_cut, ((0, 0), (0, wd - wave_cut.shape[1])), constant_values=-1)])
                     samples = np.concatenate([samples, idx])
-                cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut, q)
+                if return_cut or not nloc:
+                    # the clusters' meets: the next wave's start without local meets; with them
+                    # only a record (`cuts_used`), made when the cuts are asked for
+                    cuts, k = _refine_after_wave(tree, cuts, clustering.cluster, idx, wave_cut, q)
+                else:
+                    k = 0
             else:
                 cuts, k = _coarsen_after_wave(tree, lights, points, materials, cuts,
                                               clustering.cluster, idx, out["radiance"][idx], error_ratio)
@@ -1971,5 +1988,5 @@ DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = 0.125
 DEFAULT_PRUNE = True
 DEFAULT_LOCAL_BUDGET = 1.5
-DEFAULT_OVER_SPLIT_TARGET = 2.0
+DEFAULT_OVER_SPLIT_TARGET = 0.0
 DEFAULT_MIN_CLUSTER = 8
