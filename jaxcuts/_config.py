@@ -33,7 +33,8 @@ def enable_compilation_cache() -> Path | None:
     try:
         path.mkdir(parents=True, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", str(path))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+        # every kernel, small ones too: with a 0.2 s floor a second process still compiled ~1 s of them
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     except (OSError, AttributeError):  # read-only home or an old JAX: run without the cache
         return None
