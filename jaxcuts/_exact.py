@@ -42,7 +42,7 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
     n = len(points)
     out = np.zeros((n, 3), np.float64)
     rays = 0
-    t_shade = t_vis = 0.0
+    t_shade = t_vis = t_acc = 0.0
     lk = [_pad(a[i:i + LIGHT_TILE], LIGHT_TILE)
           for i in range(0, len(lights), LIGHT_TILE)
           for a in (lights.kind, lights.position, lights.normal, lights.intensity)]
@@ -62,7 +62,9 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
             t0 = time.perf_counter()
             c = np.asarray(_tile(x, nn, wo, alb, spec, expo, kind, lpos, lnrm, lint))[:m]
             t_shade += time.perf_counter() - t0
+            t0 = time.perf_counter()
             pi, lj = np.nonzero(c.max(axis=2) > 0)
+            t_acc += time.perf_counter() - t0
             if len(pi) == 0:
                 continue
             t0 = time.perf_counter()
@@ -70,11 +72,15 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
                                  lj + li * LIGHT_TILE)
             t_vis += time.perf_counter() - t0
             rays += len(pi)
-            np.add.at(out, s + pi[vis], c[pi[vis], lj[vis]])
+            t0 = time.perf_counter()
+            pv, cv = pi[vis], c[pi[vis], lj[vis]]
+            for ch in range(3):  # per point, in pair order (as ``np.add.at``, many times faster)
+                out[s:e, ch] += np.bincount(pv, cv[:, ch], minlength=m)
+            t_acc += time.perf_counter() - t0
         bar.update(m)
     bar.close()
     return out.astype(np.float32), dict(time_shading_s=t_shade, time_visibility_s=t_vis,
-                                        shadow_rays=int(rays))
+                                        time_accumulate_s=t_acc, shadow_rays=int(rays))
 
 
 def render_exact(ctx: RenderContext) -> MethodOutput:
@@ -82,4 +88,4 @@ def render_exact(ctx: RenderContext) -> MethodOutput:
     n = len(ctx.points)
     return MethodOutput(radiance=radiance,
                         per_point=dict(cut_size=np.full(n, len(ctx.scene.lights), np.float32)),
-                        stats=stats)
+                        stats=stats, stages=("time_shading_s", "time_visibility_s", "time_accumulate_s"))

@@ -77,6 +77,14 @@ class MethodOutput:
     stats: dict = dataclasses.field(default_factory=dict)
     cuts: "CutSet | None" = None
     labels: tuple = ()  # per_point keys that are ids (e.g. "cluster"): mapped, never averaged
+    # the disjoint stages among the `stats` times (their sum, with the render's own stages, is
+    # the render's breakdown: ``stats["time_other_s"]`` is what they leave of ``time_total_s``)
+    stages: tuple = ("time_tree_s", "time_search_s", "time_visibility_s", "time_shading_s",
+                     "compile_s", "time_overhead_s")
+
+
+# the render's own stages, around the method's (`MethodOutput.stages`)
+RENDER_STAGES = ("time_embree_build_s", "time_camera_s", "time_image_s")
 
 
 @dataclasses.dataclass
@@ -202,6 +210,17 @@ def gbuffer(scene: Scene, *, spp: int = 1, seed: int = 0):
     return gb, pts, surf.hit, seconds
 
 
+def _pixel_sums(pixel: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
+    """Per-pixel sums (float64, ``(n,) + val.shape[1:]``) of the per-point `val`: `np.bincount`
+    per channel, many times faster than ``np.add.at``."""
+    val = np.asarray(val, np.float64)
+    if val.ndim == 1:
+        return np.bincount(pixel, val, minlength=n)
+    flat = val.reshape(len(val), -1)
+    out = np.stack([np.bincount(pixel, flat[:, c], minlength=n) for c in range(flat.shape[1])], 1)
+    return out.reshape((n,) + val.shape[1:])
+
+
 def _pixel_subset(pixels, h: int, w: int) -> np.ndarray:
     p = np.asarray(pixels)
     if p.ndim == 2 and p.shape[1] == 2:  # (row, col)
@@ -271,13 +290,13 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     radiance = np.asarray(out.radiance, np.float32)
     if radiance.shape != (len(points), 3):
         raise RuntimeError(f"method {method!r} returned radiance of shape {radiance.shape}")
+    t_image = time.perf_counter()
     # Box filter: average the samples of each pixel (misses count as black).
-    image = np.zeros((h * w, 3), np.float64)
-    np.add.at(image, points.pixel, radiance)
-    image = (image / spp).astype(np.float32).reshape(h, w, 3)
+    image = (_pixel_sums(points.pixel, radiance, h * w) / spp).astype(np.float32).reshape(h, w, 3)
     maps = {}
     stats: dict = {}
     npix_points = max(len(points), 1)
+    cnt = np.maximum(np.bincount(points.pixel, minlength=h * w), 1).astype(np.float64)
     for key, val in out.per_point.items():
         val = np.asarray(val)
         if key in out.labels:  # an id: the pixel shows its first sample's, -1 where nothing was shaded
@@ -285,14 +304,13 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
             lab[points.pixel[::-1]] = val[::-1]
             maps[key] = lab.reshape(h, w)
             continue
-        per = np.zeros((h * w,) + val.shape[1:], np.float64)
-        np.add.at(per, points.pixel, val)
-        cnt = np.bincount(points.pixel, minlength=h * w).astype(np.float64)
-        cnt = cnt.reshape((-1,) + (1,) * (val.ndim - 1))
-        maps[key] = (per / np.maximum(cnt, 1)).astype(np.float32).reshape((h, w) + val.shape[1:])
+        per = _pixel_sums(points.pixel, val, h * w)
+        per /= cnt.reshape((-1,) + (1,) * (val.ndim - 1))
+        maps[key] = per.astype(np.float32).reshape((h, w) + val.shape[1:])
         if val.ndim == 1:
             stats[f"{key}_mean"] = float(val.sum() / npix_points)
     stats.update(out.stats)
+    stats["time_image_s"] = time.perf_counter() - t_image
     stats.setdefault("shadow_rays", int(tracer.rays_traced))
     stats.update(
         method=method,
@@ -310,6 +328,10 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
         time_embree_s=float(tracer.seconds),
     )
     stats["time_total_s"] = float(time.perf_counter() - t_start)
+    # the breakdown: disjoint named stages, and what they leave (docs/design.md §3, statistics)
+    stages = [k for k in RENDER_STAGES + tuple(out.stages) if isinstance(stats.get(k), float)]
+    stats["stages"] = ",".join(stages)
+    stats["time_other_s"] = max(0.0, stats["time_total_s"] - sum(stats[k] for k in stages))
     for k, v in opts.items():
         if isinstance(v, (int, float, str, bool)):
             stats.setdefault(f"param_{k}", v)

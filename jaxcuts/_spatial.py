@@ -1969,7 +1969,14 @@ def render_spatial(ctx):
     stats = dict(res.stats)
     stats["time_tree_s"] = t_tree
     stats["tree_nodes"] = int(tree.num_nodes)
-    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, labels=("cluster",))
+    return MethodOutput(radiance=res.radiance, per_point=per_point, stats=stats, labels=("cluster",),
+                        stages=SPATIAL_STAGES)
+
+
+# the disjoint stages of `spatial_search`'s times (`MethodOutput.stages`)
+SPATIAL_STAGES = ("time_tree_s", "time_grid_s", "time_clustering_s", "time_initial_cuts_s",
+                  "time_search_s", "time_visibility_s", "time_shading_s", "compile_s",
+                  "time_overhead_s", "time_coarsen_s", "time_over_split_s")
 
 
 # Defaults chosen by measurement (see `spatial_search`): an eighth of each cluster's points (4 to

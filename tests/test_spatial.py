@@ -326,13 +326,15 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
 
     scene = load_scene(path, width=64, height=48)
     exact = None
-    for grid_res in (40, 8):
-        r = jc.render(scene, "spatial", grid_res=grid_res, count_over_split=True)
+    # the defaults (small clusters fall back to the roots), every cluster searched, big clusters
+    for grid_res, min_cluster in ((40, None), (40, 0), (8, None)):
+        opts = {} if min_cluster is None else dict(min_cluster=min_cluster)
+        r = jc.render(scene, "spatial", grid_res=grid_res, count_over_split=True, **opts)
         if exact is None:  # the exact sum on 600 hit pixels (the slow part of this test)
             px = sample_pixels(r.gbuffer, 600, seed=0)
             exact = jc.render(scene, "exact", pixels=px).pixel_values
         err, signed = relative_luminance_error(r.image.reshape(-1, 3)[px], exact, floor=1e-6)
-        assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, err.mean())
+        assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, min_cluster, err.mean())
         s = r.stats
         assert s["clusters"] >= 1 and s["search_steps_mean"] >= s["search_steps_points_mean"]
         assert "over_split_mean" in s and s["points_per_cluster_mean"] >= 1
