@@ -66,7 +66,8 @@ def measure_scene(scene, *, methods=METHODS, ratios=RATIOS, pixels: int = 500, r
 
     import jaxcuts as jc
 
-    gbuffer = jc.render(scene, "exact", pixels=np.array([0])).gbuffer  # the whole G-buffer, one pixel shaded
+    centre = np.array([[scene.camera.height // 2, scene.camera.width // 2]])
+    gbuffer = jc.render(scene, "exact", pixels=centre).gbuffer  # the whole G-buffer, one pixel shaded
     px = sample_pixels(gbuffer, pixels, seed)
     t0 = time.perf_counter()
     exact = jc.render(scene, "exact", pixels=px).pixel_values
