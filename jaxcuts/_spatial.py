@@ -1979,21 +1979,21 @@ SPATIAL_STAGES = ("time_tree_s", "time_grid_s", "time_clustering_s", "time_initi
                   "time_overhead_s", "time_coarsen_s", "time_over_split_s")
 
 
-# Defaults chosen by measurement (see `spatial_search`): an eighth of each cluster's points (4 to
-# 16) as samples spread over it, searched from the representative's cut at 1.5 times the
-# threshold; every later point starts from the meet of its nearest samples, each sample's cut
-# pruned to the cut it needed first (`prune`). How many samples a meet takes (at most 8) is
-# chosen per cluster by leave-one-out (`local_budget` 1.5 nodes): the hall's over-split needs
-# meets of 8 samples, the conference room's savings meets of 4, and no fixed number serves both.
-# Where pilots of the later points show room under 2.0 over-split nodes a point, the rest's budget
-# is raised to spend it (`over_split_target`).
+# Defaults chosen by measurement, in wall time (docs/benchmarks.md, "Options"; `jaxcuts bench
+# ablate`): an eighth of each cluster's points (4 to 16) as samples spread over it, searched from
+# the representative's cut at 1.5 times the threshold; every later point starts from the meet of
+# its nearest samples, how many (at most 8) chosen per cluster by leave-one-out (`local_budget`
+# 1.5 nodes). Clusters of fewer than 8 points search from the roots (`min_cluster`: +2 to +8 %
+# at 320x240, one core, on five scenes). Off by default because they cost more seconds than they
+# save: the samples' pruning (`prune`: -1 to -6 %), the over-split target's pilots
+# (`over_split_target`) and the over-split count (`count_over_split`, a statistic).
 DEFAULT_COARSEN = "refine"
 DEFAULT_WAVES = (16,)
 DEFAULT_QUORUM = 1.0
 DEFAULT_THRESHOLD_SCALE = 1.5
 DEFAULT_LOCAL = 8
 DEFAULT_SAMPLE_SHARE = 0.125
-DEFAULT_PRUNE = True
+DEFAULT_PRUNE = False
 DEFAULT_LOCAL_BUDGET = 1.5
 DEFAULT_OVER_SPLIT_TARGET = 0.0
 DEFAULT_MIN_CLUSTER = 8

@@ -11,8 +11,10 @@ them. Accuracy: the relative luminance error against the exact sum on `--pixels`
 
 Columns as in the paper: ``steps saved = (c - d) / d`` and ``speed-up = (a - b) / b`` (c, a:
 Lightcuts' search steps and seconds; d, b: the new method's), plus the plain ratios ``c/d`` and
-``a/b``. The spatial method's steps include its clusters' initial-cut searches, amortised over
-their points (``search_steps_mean``); ``new steps (points)`` leaves them out. ``over-split`` is the
+``a/b``, and the ceiling of ``a/b`` (``ideal a/b``): the spatial method saves only the search's
+non-ray work, so at best Lightcuts' time less its kernel and selection time (``time_search_s``)
+scaled by the steps saved, ``a / (a - search_LC (c - d) / c)``. The spatial method's steps
+include its clusters' initial-cut searches, amortised over their points (``search_steps_mean``); ``new steps (points)`` leaves them out. ``over-split`` is the
 paper's count (nodes of a point's initial cut whose parent already met its criterion at the end);
 ``over-split (all)`` counts every cut node whose parent did, including the ones that the
 vectorized search's own splits leave (several per pass; Lightcuts has about 3 per pixel of those).
@@ -41,7 +43,7 @@ COLUMNS = [
     ("new_steps_points", "new steps (points)", ".2f"), ("new_s", "new s (b)", ".2f"),
     ("steps_saved", "steps saved (c-d)/d", ".2%"), ("over_split", "over-split", ".2f"),
     ("over_split_all", "over-split (all)", ".2f"), ("speed_up", "speed-up (a-b)/b", ".2%"),
-    ("c_over_d", "c/d", ".3f"), ("a_over_b", "a/b", ".3f"),
+    ("c_over_d", "c/d", ".3f"), ("a_over_b", "a/b", ".3f"), ("ceiling", "ideal a/b", ".3f"),
     ("clusters", "clusters", ","), ("points_per_cluster", "pts/cluster", ".1f"),
     ("lc_err", "LC err", ".2%"), ("new_err", "new err", ".2%"),
     ("lc_p95", "LC p95", ".2%"), ("new_p95", "new p95", ".2%"),
@@ -96,6 +98,7 @@ def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0,
                steps_saved=(c - d) / d, over_split=sp_warm.stats.get("over_split_mean"),
                over_split_all=sp_warm.stats.get("over_split_all_mean"),
                speed_up=(a - b) / b, c_over_d=c / d, a_over_b=a / b,
+               ceiling=a / max(a - lc.stats["time_search_s"] * max(c - d, 0.0) / c, 1e-9),
                clusters=sp.stats["clusters"], points_per_cluster=sp.stats["points_per_cluster_mean"],
                lc_times=lc_t, new_times=sp_t, resolution=f"{scene.camera.width}x{scene.camera.height}",
                lc_stats=lc.stats, new_stats=sp.stats)
