@@ -24,13 +24,19 @@ SIGGRAPH 2005). It therefore
    met the point's criterion (counted, never merged: an over-split node only makes the estimate
    more accurate),
 5. updates the cluster's cut as its points are processed (the paper's progressive update,
-   vectorized in *waves*): by default (``coarsen="refine"``) 16 *samples* spread over the cluster
-   are searched first, from the representative's cut made coarser still (threshold times
-   ``threshold_scale`` 1.5: points brighter than the representative would otherwise inherit
-   over-split nodes); every other point starts from the *meet* of the final cuts of its 8 nearest
-   samples (`meet_of_cuts`, `_local_meets`: the nodes that all of them split are split in
-   advance), which saves it the parent's evaluation of every split it would make below the
-   representative's cut. See `spatial_search` for the measurements behind the defaults.
+   vectorized in *waves*): by default (``coarsen="refine"``) an eighth of the cluster (4 to 16
+   *samples*, spread over it) is searched first, from the representative's cut made coarser
+   still (threshold times ``threshold_scale`` 1.5: points brighter than the representative would
+   otherwise inherit over-split nodes); every other point starts from the *meet* of the final cuts
+   of its nearest samples (`meet_of_cuts`, `_local_meets`: the nodes that all of them split are
+   split in advance; 3 to 8 samples, chosen per cluster by leave-one-out, `local_budget`), which
+   saves it the parent's evaluation of every split it would make below the representative's cut,
+6. falls back to Lightcuts for clusters too small to pay for a representative and samples
+   (fewer than `min_cluster` = 8 points, known from the clustering alone): their points search
+   from the roots, in the same search calls as the other clusters' later points.
+
+See `spatial_search` for the options and docs/benchmarks.md for the measurements behind the
+defaults (all chosen by wall time, side by side with Lightcuts).
 
 The cut search itself is the shared vectorized one of `jaxcuts._cuts` (never a fork): the initial
 cuts use its `bound_fn` / `use_visibility` options, the points its `initial_frontier`.
@@ -1528,7 +1534,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       samples, the hall's over-split meets of 8 (measured below); the budget lets each cluster
       find its own. No node is evaluated for it; ``stats["local_k_mean"]`` is the mean over the
       later points.
-    - `over_split_target` (default 2.0, `DEFAULT_OVER_SPLIT_TARGET`; 0: off; needs a
+    - `over_split_target` (default 0: off, `DEFAULT_OVER_SPLIT_TARGET`; 2.0 was the default
+      until its pilot searches were measured to cost more seconds than they save; needs a
       `local_budget`): the most over-split nodes per point, averaged over the image, that the
       method spends to save steps. The budget that sizes the meets is a proxy (the samples'
       leave-one-out over-split is 4.2-5.5 where the later points' measured one is 1.6-2.5), and
@@ -1556,7 +1563,8 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       0.125 takes the samples from 14.7 % to 10.9 % of the points and the steps from 317.05 to
       315.14 a point (69.6 % -> 70.6 % saved), with 2.13 over-split nodes instead of 2.01: the
       later points start from coarser meets (294.1 steps each instead of 291.1).
-    - `prune` (``coarsen="refine"``, default True, `DEFAULT_PRUNE`): before a wave's final cuts
+    - `prune` (``coarsen="refine"``, default False, `DEFAULT_PRUNE`: it costs 1-6 % of a warm
+      render at 320x240 and saves none of it, docs/benchmarks.md): before a wave's final cuts
       serve as samples, each is reduced to the cut the sample *needed* (`_needed_cuts`): sibling
       pairs of its cut whose parent already meets its criterion at the end are merged back, level
       by level. The parents are evaluated at the sample only where the children's bounds leave
@@ -1636,7 +1644,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     Several waves of samples (``waves=(4, 12)``, each spread) make the samples cheaper but
     pass more over-split on: 310.18 / 6.28 (conference), 452.99 / 11.99 (temple) without pruning,
     318.69 / 1.64, 469.88 / 2.98 and 1050.0 / 3.45 (hall) with one level of it.
-    **Its cost, and why it is the default since session 5.** At first it made the spatial method
+    **Its cost.** At first it made the spatial method
     slower than Lightcuts in `jaxcuts bench table2` (medians of three, one core: temple 32.26
     against 31.38 s, conference room 37.40 against 35.80 s), mostly through fresh (points, max
     cut) copies of the samples' cuts and bounds, which are slow to touch on a fragmented machine.
@@ -1922,9 +1930,8 @@ def render_spatial(ctx):
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own
     `coarsen` (``"refine"`` (default) | ``"waves"`` | ``"none"``), `waves`, `spread`,
     `quorum`, `local`, `local_budget`, `over_split_target`, `threshold_scale`, `sample_share`,
-    `prune` (see `spatial_search`),
-    `split_fraction`,
-    `count_over_split` (default True: `over_split`, the paper's count of initial-cut nodes, and
+    `prune`, `min_cluster` (see `spatial_search`), `split_fraction`, `count_over_split` (default
+    False, a statistic that costs time: `over_split`, the paper's count of initial-cut nodes, and
     `over_split_all`, every cut node whose parent met the criterion).
 
     Per-point maps: `cut_size`, `search_steps` (the point's own steps **plus** its share of its
