@@ -23,7 +23,8 @@ Choices (the paper gives no placement):
 - Times are each render's seconds after its camera rays (`method_seconds`: search, visibility,
   shading, bookkeeping), after a warm-up render of each method at the first configuration
   and with ``--repeat`` renders per configuration of which the last is timed (default 2, so that
-  shape buckets compiled by the first are not timed); all methods render the same pixels.
+  shape buckets compiled by the first are not timed; with 3 or more, each method's median of all
+  but the first, the methods alternating); all methods render the same pixels.
 
 Full run (defaults: 96x72, N in 1 2 4 8 16 32, three shapes, two scenes, lightcuts + spatial):
 about 15 minutes on the project's 2-core machine; ``--counts 1 4 16 32`` (the figure in the README)
@@ -152,7 +153,8 @@ def main(argv=None) -> int:
     p.add_argument("--height", type=int, default=72)
     p.add_argument("--total-samples", type=int, default=4096)
     p.add_argument("--samples-per-light", type=int, default=None)
-    p.add_argument("--repeat", type=int, default=2, help="renders per configuration; the last is timed")
+    p.add_argument("--repeat", type=int, default=2,
+                   help="renders per configuration: the last is timed; 3 or more: the median of all but the first")
     p.add_argument("--quick", action="store_true", help="24x18, N in 1 4, conference, planar+spherical")
     p.add_argument("--out", default=None, help="JSON results (default: fig4.json)")
     p.add_argument("--plot", default=None, help="PNG plot (default: fig4.png)")
@@ -193,8 +195,12 @@ def main(argv=None) -> int:
                 if not warmed:  # compile outside the measurements
                     run_methods(scene, methods)
                     warmed = True
-                for _ in range(max(1, args.repeat)):  # the last repeat is kept (compiled, warm)
-                    stats, _ = run_methods(scene, methods)
+                # the first repeat compiles new shape buckets; with three or more, each method's
+                # median render of the later ones is kept (the methods alternate, side by side)
+                runs = [run_methods(scene, methods)[0] for _ in range(max(1, args.repeat))]
+                later = runs[1:] if len(runs) > 2 else runs[-1:]
+                stats = {m: sorted((r[m] for r in later), key=method_seconds)[len(later) // 2]
+                         for m in later[0]}
                 row = dict(scene=name, shape=shape, emitters=n, lights=len(scene.lights),
                            **{f"{m}_time_s": method_seconds(s) for m, s in stats.items()},
                            **{f"{m}_steps": s["search_steps_mean"] for m, s in stats.items()},
