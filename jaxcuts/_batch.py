@@ -666,9 +666,9 @@ def _worker_init(env: dict, parent_pid: int):
 
     threading.Thread(target=watch, daemon=True, name="jaxcuts-parent-watch").start()
     try:
-        from ._config import enable_compilation_cache
+        from ._config import maybe_enable_compilation_cache
 
-        enable_compilation_cache()
+        maybe_enable_compilation_cache()
     except Exception:  # pragma: no cover - a cache is an optimisation
         pass
 
@@ -681,9 +681,9 @@ def _dask_worker_init(env: dict):
     _WORKER_INFO["threads"] = int(env.get("JAXCUTS_THREADS", 0)) or None
     _quiet_locks()
     try:
-        from ._config import enable_compilation_cache
+        from ._config import maybe_enable_compilation_cache
 
-        enable_compilation_cache()
+        maybe_enable_compilation_cache()
     except Exception:  # pragma: no cover
         pass
     return os.getpid()

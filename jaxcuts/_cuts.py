@@ -5,7 +5,7 @@ estimate is ``sum_C f G V I_C`` at each node's representative and each node has 
 ``E_C = M_upper G_upper I_C`` of `jaxcuts._bounds` (leaves: 0). Refinement starts from the roots
 (or from a given *initial frontier*) and replaces nodes by their children until every bound is at
 most ``threshold = error_ratio * Y(estimate)`` or the cut holds `max_cut` nodes (Walter et al.,
-"Lightcuts", SIGGRAPH 2005, §4; DESIGN.md §3).
+"Lightcuts", SIGGRAPH 2005, §4; docs/design.md §3).
 
 **The vectorized search** (`search`) keeps, for a *pool* of ``B`` shading points, a frontier of
 ``C`` slots: node id (-1 empty), the node's error bound (luminance), its estimate (RGB) and the
@@ -905,7 +905,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
       or ``max_cut`` nodes.
     - `initial_frontier`: int array ``(n, k)`` of node ids, padded with -1, forming a valid cut per
       point (default: the roots). Its nodes are evaluated at each point (they count as search steps,
-      their representatives as shadow rays) and refined from there (DESIGN.md §4).
+      their representatives as shadow rays) and refined from there (docs/design.md §4).
     - `bound_fn(pt: PointData, nd: NodeData) -> bound`: replaces the per-(point, node) bound
       (JAX, broadcasting, luminance; pass a module-level function so that it is not recompiled);
       `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
@@ -1181,7 +1181,7 @@ def tree_and_visibility(ctx):
 
 
 def render_lightcuts(ctx):
-    """`method="lightcuts"`: a full cut search per shading point (DESIGN.md §3).
+    """`method="lightcuts"`: a full cut search per shading point (docs/design.md §3).
 
     Uses the scene's cached light tree (``tree_for(scene, seed)``), the vectorized `search` with
     Embree visibility, and returns the radiance, the per-point `cut_size`, `search_steps`,

@@ -22,7 +22,7 @@ from ._scene import Scene, SceneError
 
 @dataclasses.dataclass
 class GBuffer:
-    """Per-pixel surface attributes of the first camera sample (DESIGN.md §7)."""
+    """Per-pixel surface attributes of the first camera sample (docs/design.md §7)."""
 
     position: np.ndarray  # (H, W, 3) float32
     normal: np.ndarray  # (H, W, 3) shading normal facing the camera
@@ -216,7 +216,7 @@ def _pixel_sums(pixel: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     val = np.asarray(val, np.float64)
     if val.ndim == 1:
         return np.bincount(pixel, val, minlength=n)
-    flat = val.reshape(len(val), -1)
+    flat = val.reshape(len(val), int(np.prod(val.shape[1:])))
     out = np.stack([np.bincount(pixel, flat[:, c], minlength=n) for c in range(flat.shape[1])], 1)
     return out.reshape((n,) + val.shape[1:])
 
@@ -245,8 +245,8 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
 
     **Arguments:**
 
-    - `error_ratio`, `max_cut`: the Lightcuts criterion (DESIGN.md §3).
-    - `grid_res`, `angle_deg`: the spatial clustering of the paper (DESIGN.md §4).
+    - `error_ratio`, `max_cut`: the Lightcuts criterion (docs/design.md §3).
+    - `grid_res`, `angle_deg`: the spatial clustering of the paper (docs/design.md §4).
     - `seed`: representatives of the light tree and camera jitter.
     - `spp`: camera samples per pixel (1: through the pixel centre; more: stratified, jittered,
       box filter).

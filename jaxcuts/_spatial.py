@@ -1,4 +1,4 @@
-"""`method="spatial"`: the cut search sped up by clustering shading points in space (DESIGN.md §4).
+"""`method="spatial"`: the cut search sped up by clustering shading points in space (docs/design.md §4).
 
 The paper (Wang, Xie and Wang, "Efficient search of lightcuts by spatial clustering", SIGGRAPH Asia
 2011 Sketches; the long version is in ``paper/``, §3.2) observes that nearby shading points with
@@ -140,7 +140,7 @@ def make_grid(bbox, grid_res: int) -> Grid:
 
 @dataclasses.dataclass(frozen=True)
 class Clustering:
-    """Clusters of shading points (DESIGN.md §4.2).
+    """Clusters of shading points (docs/design.md §4.2).
 
     - `cluster` (n,) int32: cluster id of every point. Clusters are numbered in the scan order of
       their representatives (the order in which the online algorithm creates them).
@@ -175,7 +175,7 @@ def normals_match(n_rep, n_point, cos_max: float) -> np.ndarray:
 
 
 def cluster_points(cell, normal, material, angle_deg: float = 10.0) -> Clustering:
-    """Cluster shading points per grid cell, online in scan order, vectorized (DESIGN.md §4.2).
+    """Cluster shading points per grid cell, online in scan order, vectorized (docs/design.md §4.2).
 
     A point (taken in scan order) joins the first existing cluster of its cell whose
     representative has the same material and a normal within `angle_deg` of its own
@@ -416,7 +416,7 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
                  error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
                  threshold_scale: float = 1.0, searched: np.ndarray | None = None,
                  progress: bool = False):
-    """The initial cut of every cluster, searched at its representative (DESIGN.md §4.3).
+    """The initial cut of every cluster, searched at its representative (docs/design.md §4.3).
 
     The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
     coarsening measures:
@@ -690,7 +690,7 @@ def _add_stats(acc: dict, st: dict, prefix: str = ""):
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
                       cluster, *, error_ratio, max_cut, split_fraction, over_split: bool | str,
                       return_cut: bool | str, progress: bool, acc: dict):
-    """Per-point searches of the points `idx`, each from its cluster's cut (DESIGN.md §4.4).
+    """Per-point searches of the points `idx`, each from its cluster's cut (docs/design.md §4.4).
     `over_split`: count both over-splits (True), only the paper's (``"paper"``) or none.
 
     Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
@@ -836,7 +836,7 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
     ancestors, so its boundary -- the roots it does not contain and the children of its nodes that
     it does not contain -- is a valid cut: the meet. Every node of the meet is in the cut of some
     point of the group or above it, so no point of the group had to split less than the meet
-    holds, and each of them refines it exactly where it did refine (DESIGN.md §4.5, the
+    holds, and each of them refines it exactly where it did refine (docs/design.md §4.5, the
     progressive update of the initial cut: ``coarsen="refine"``).
 
     With a `quorum` ``q`` in ``(0, 1]`` a node is split when at least ``ceil(q * m)`` of the
@@ -1501,14 +1501,14 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    local_budget: float | None = None, over_split_target: float | None = None,
                    min_cluster: int | None = None, over_split: bool = False,
                    return_cut: bool = False, progress: bool = False) -> SpatialResult:
-    """The paper's cut search for every shading point (DESIGN.md §4).
+    """The paper's cut search for every shading point (docs/design.md §4).
 
     **Arguments:**
 
     - `tree`, `lights`: the light tree and its lights; `points`: `ShadingPoints` in scan order;
       `materials`: the scene's `MaterialTable`; `visibility_fn(x, n, light_index) -> bool`: shadow
       rays (numpy, one batch); `bbox`: the scene's box ``(lo, hi)`` for the grid.
-    - `error_ratio`, `max_cut`: the Lightcuts criterion (DESIGN.md §3).
+    - `error_ratio`, `max_cut`: the Lightcuts criterion (docs/design.md §3).
     - `grid_res`, `angle_deg`: grid and clustering (§4.1-2).
     - `coarsen`: how the cluster's cut is updated as its points are processed (below):
       ``"refine"`` (the default, `DEFAULT_COARSEN`), ``"waves"`` (merge only) or ``"none"``.
@@ -1924,7 +1924,7 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
 
 
 def render_spatial(ctx):
-    """`method="spatial"` of `jaxcuts.render` (DESIGN.md §4): `spatial_search` over the hit points.
+    """`method="spatial"` of `jaxcuts.render` (docs/design.md §4): `spatial_search` over the hit points.
 
     Options (``ctx.options``, i.e. keyword arguments of `jaxcuts.render`): `error_ratio`,
     `max_cut`, `grid_res`, `angle_deg`, `seed` (the tree's representatives), and the method's own

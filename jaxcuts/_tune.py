@@ -1,6 +1,6 @@
 """Fitting the spatial method's `grid_res` and `angle_deg` to a scene (optimistix).
 
-The cost of a spatial render (DESIGN.md §4) is a step function of its two parameters: the grid
+The cost of a spatial render (docs/design.md §4) is a step function of its two parameters: the grid
 and the clustering change only when a cell boundary or an angle crosses a point. Gradient-based
 search on the raw cost is meaningless, so `tune` does what a careful experimenter would:
 

@@ -69,7 +69,7 @@ def _bound_holds(lc, ex):
 def test_lightcuts_against_exact(renders):
     """The accuracy target at error_ratio 0.02 (mean <= 2.2 %, p95 <= 5.5 %, |signed| <= 0.8 %).
 
-    The error is correlated across the image because representatives are shared (DESIGN.md §3): on
+    The error is correlated across the image because representatives are shared (docs/design.md §3): on
     this scene the signed mean of one render moves by about +-1 % with the representatives' seed,
     so the signed target is checked on the mean over three seeds (the estimator is unbiased over
     the representatives' draw), mean and p95 on every seed; seed 0 meets all three.

@@ -1,4 +1,4 @@
-"""Tests of the paper's method (DESIGN.md §4): grid, clustering, initial cuts, per-point cuts."""
+"""Tests of the paper's method (docs/design.md §4): grid, clustering, initial cuts, per-point cuts."""
 
 import numpy as np
 import pytest

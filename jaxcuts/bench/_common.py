@@ -50,7 +50,7 @@ def markdown_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str
 
 
 def error_stats(approx: np.ndarray, exact: np.ndarray) -> dict:
-    """Relative luminance error per pixel over pixels with non-zero exact luminance (DESIGN.md §3)."""
+    """Relative luminance error per pixel over pixels with non-zero exact luminance (docs/design.md §3)."""
     from .._radiometry import LUMA
 
     luma = np.asarray(LUMA)
@@ -103,10 +103,10 @@ def apply_quick(args):
 
 def loaded_scenes(args):
     """Load each of `args.scenes` at the benchmark's resolution (with the compilation cache on)."""
-    from .._config import enable_compilation_cache
+    from .._config import maybe_enable_compilation_cache
     from .._loader import load_scene
 
-    enable_compilation_cache()
+    maybe_enable_compilation_cache()
     for name in args.scenes:
         t0 = time.perf_counter()
         scene = load_scene(scene_path(name), width=args.width, height=args.height)

@@ -25,13 +25,13 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int)
     p.add_argument("--height", type=int)
     args = p.parse_args(argv)
-    from .._config import enable_compilation_cache
+    from .._config import maybe_enable_compilation_cache
     from .._embree import tracer_for
     from .._loader import load_scene
     from .._render import gbuffer
     from .._tree import tree_for
 
-    enable_compilation_cache()
+    maybe_enable_compilation_cache()
     rows = []
     for name in args.scenes:
         path = scene_path(name)

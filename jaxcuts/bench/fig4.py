@@ -5,7 +5,7 @@ The paper's figure 4 (§4.1): the conference and hall scenes lit only by `N` are
 spread of their point lights' directions -- each sampled by point lights. For each configuration
 the scene is rendered with Lightcuts and with the spatial method (and, with ``--methods``, the
 image-coherence baselines), and the speed-up ``(a - b) / b`` of the cut stage is reported
-(`a`, `b`: Lightcuts' and the method's time, DESIGN.md §4), with the search-step saving
+(`a`, `b`: Lightcuts' and the method's time, docs/design.md §4), with the search-step saving
 ``(c - d) / d``.
 
 Choices (the paper gives no placement):
@@ -125,7 +125,7 @@ def method_seconds(stats: dict) -> float:
 
 def speedups(stats: dict, base: str = "lightcuts") -> dict:
     """Speed-up ``(a - b) / b`` of the cut stage and search-step saving ``(c - d) / d`` of every
-    method over `base` (DESIGN.md §4), and the plain ratios."""
+    method over `base` (docs/design.md §4), and the plain ratios."""
     b = stats[base]
     row = {}
     for m, s in stats.items():
@@ -175,10 +175,10 @@ def main(argv=None) -> int:
         args.repeat = 1
     out = args.out or "fig4.json"
     plot = args.plot or "fig4.png"
-    from .._config import enable_compilation_cache
+    from .._config import maybe_enable_compilation_cache
     from .._loader import load_scene
 
-    enable_compilation_cache()
+    maybe_enable_compilation_cache()
     methods = ["lightcuts"] + [m for m in args.methods if m != "lightcuts"]
     rows = []
     t_all = time.perf_counter()
@@ -217,7 +217,7 @@ def main(argv=None) -> int:
     print()
     print(markdown_table(rows, cols))
     print(f"\n{args.width}x{args.height}, total {time.perf_counter() - t_all:.0f} s; speed-up = (a - b) / b of "
-          "the cut stage, steps saved = (c - d) / d (DESIGN.md §4).")
+          "the cut stage, steps saved = (c - d) / d (docs/design.md §4).")
     payload = dict(benchmark="fig4", width=args.width, height=args.height, methods=methods,
                    total_samples=args.total_samples, samples_per_light=args.samples_per_light, rows=rows)
     write_results(out, payload)

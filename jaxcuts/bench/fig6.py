@@ -5,7 +5,7 @@ scenes; for each frame its *image coherence* -- the visible triangles' total are
 projected area (`jaxcuts._coherence.image_coherence`; the larger, the more scene per pixel and the
 less coherent the image) -- and, for the spatial method, reconstruction cuts and coherent
 lightcuts, the search-step saving ``(c - d) / d`` and the speed-up ``(a - b) / b`` over Lightcuts
-(DESIGN.md §4; times are `jaxcuts.bench.fig4.method_seconds`).
+(docs/design.md §4; times are `jaxcuts.bench.fig4.method_seconds`).
 
 Choices:
 
@@ -76,11 +76,11 @@ def main(argv=None) -> int:
     if args.error_images:
         from pathlib import Path
 
-        from .._config import enable_compilation_cache
+        from .._config import maybe_enable_compilation_cache
 
         Path(args.error_images).mkdir(parents=True, exist_ok=True)
 
-        enable_compilation_cache()
+        maybe_enable_compilation_cache()
         rep = error_images(out_dir=args.error_images)
         write_results(f"{args.error_images}/error_images.json", dict(benchmark="error_images", scene="cornell",
                                                                       width=128, height=96, report=rep))
@@ -97,10 +97,10 @@ def main(argv=None) -> int:
     out = args.out or "fig6.json"
     plot = args.plot or "fig6.png"
     from .._coherence import image_coherence
-    from .._config import enable_compilation_cache
+    from .._config import maybe_enable_compilation_cache
     from .._loader import load_scene
 
-    enable_compilation_cache()
+    maybe_enable_compilation_cache()
     methods = ["lightcuts"] + [m for m in args.methods if m != "lightcuts"]
     rows = []
     t_all = time.perf_counter()
