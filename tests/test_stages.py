@@ -42,3 +42,25 @@ def test_spatial_is_bit_for_bit_the_same_on_one_or_two_threads(cornell, monkeypa
     for key in ("cut_size", "search_steps"):
         np.testing.assert_array_equal(one.maps[key], two.maps[key])
     assert one.stats["fallback_points"] == two.stats["fallback_points"] > 0
+
+
+def test_bench_ablate_measures_variants_side_by_side(tmp_path, scenes_dir):
+    import json
+    import os
+
+    from jaxcuts.bench.ablate import main, parse_variant
+
+    assert parse_variant("lean:prune=false,local_budget=0,coarsen=waves") == (
+        "lean", dict(prune=False, local_budget=0, coarsen="waves"))
+    assert parse_variant("default") == ("default", {})
+    with pytest.raises(SystemExit, match="key=value"):
+        parse_variant("bad:prune")
+    out = tmp_path / "ablate.json"
+    assert main(["--scenes", os.path.join(scenes_dir, "cornell.toml"), "--width", "48", "--height", "36",
+                 "--repeats", "1", "--pixels", "50", "--variants", "default", "fb0:min_cluster=0",
+                 "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["variant"] for r in rows] == ["lightcuts", "default", "fb0"]
+    assert rows[0]["a_over_b"] == 1.0 and all(r["time_s"] > 0 and len(r["times"]) == 1 for r in rows)
+    assert all(0 <= r["err"] < 0.05 for r in rows)
+    assert rows[2]["options"] == {"min_cluster": 0}
