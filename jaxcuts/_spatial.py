@@ -478,7 +478,6 @@ def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility
 # --------------------------------------------------------------------------------------------
 
 
-PAIR_TILE = 1 << 15
 
 
 def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int | None = None):
