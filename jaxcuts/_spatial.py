@@ -478,8 +478,6 @@ def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility
 # --------------------------------------------------------------------------------------------
 
 
-
-
 def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: int | None = None):
     """Ordinary error bounds (luminance) of the nodes ``nodes[i, :]`` at shading point `i`.
 
