@@ -1751,7 +1751,6 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     # the fallback: points of small clusters start from the roots, in the last wave
     searched = clustering.size >= min_cl
     fallback = ~searched[clustering.cluster] if n else np.zeros(0, bool)
-    wave[fallback & (wave > 0)] = 0
     last_w = int(wave[~fallback].max(initial=0))
     wave[fallback] = last_w
     stats["fallback_points"] = int(fallback.sum())
