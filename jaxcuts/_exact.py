@@ -15,7 +15,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ._radiometry import contribution
-from ._render import MethodOutput, RenderContext
+from ._render import MethodOutput, RenderContext, _pixel_sums
 
 POINT_TILE = 256
 LIGHT_TILE = 2048
@@ -73,9 +73,7 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
             t_vis += time.perf_counter() - t0
             rays += len(pi)
             t0 = time.perf_counter()
-            pv, cv = pi[vis], c[pi[vis], lj[vis]]
-            for ch in range(3):  # per point, in pair order (as ``np.add.at``, many times faster)
-                out[s:e, ch] += np.bincount(pv, cv[:, ch], minlength=m)
+            out[s:e] += _pixel_sums(pi[vis], c[pi[vis], lj[vis]], m)  # per point, in pair order
             t_acc += time.perf_counter() - t0
         bar.update(m)
     bar.close()

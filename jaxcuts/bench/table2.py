@@ -14,7 +14,8 @@ Lightcuts' search steps and seconds; d, b: the new method's), plus the plain rat
 ``a/b``, and the ceiling of ``a/b`` (``ideal a/b``): the spatial method saves only the search's
 non-ray work, so at best Lightcuts' time less its kernel and selection time (``time_search_s``)
 scaled by the steps saved, ``a / (a - search_LC (c - d) / c)``. The spatial method's steps
-include its clusters' initial-cut searches, amortised over their points (``search_steps_mean``); ``new steps (points)`` leaves them out. ``over-split`` is the
+include its clusters' initial-cut searches, amortised over their points (``search_steps_mean``);
+``new steps (points)`` leaves them out. ``over-split`` is the
 paper's count (nodes of a point's initial cut whose parent already met its criterion at the end);
 ``over-split (all)`` counts every cut node whose parent did, including the ones that the
 vectorized search's own splits leave (several per pass; Lightcuts has about 3 per pixel of those).
