@@ -15,7 +15,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # scenes
     "Scene": "_scene", "Mesh": "_scene", "Camera": "_scene", "Diffuse": "_scene", "BlinnPhong": "_scene",
-    "SceneError": "_scene", "load_scene": "_loader",
+    "SceneError": "_errors", "load_scene": "_loader",
     # lights
     "Lights": "_lights", "OMNI": "_lights", "ORIENTED": "_lights", "DIRECTIONAL": "_lights",
     "AREA": "_lights", "ENVIRONMENT": "_lights", "VPL": "_lights",
@@ -69,7 +69,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ._radiometry import luminance
     from ._render import CutSet, GBuffer, RenderResult, ShadingPoints, render
     from ._report import report
-    from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene, SceneError
+    from ._errors import SceneError
+    from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene
     from ._shading import ensure_cuts, fit_intensities, light_groups, shading_function
     from ._sources import (cylinder_emitter, environment_lights, instant_radiosity, read_environment,
                            rectangle_emitter, sky_image, sphere_emitter)

@@ -33,6 +33,7 @@ Conventions shared by the two methods (choices where docs/design.md is silent):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -41,7 +42,57 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._cuts import SPLIT_FRACTION
+from ._options import Options, check_float, check_int
 from ._radiometry import LUMA, contribution
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconstructionOptions(Options):
+    """`method="reconstruction"` (reconstruction cuts): the common options and
+
+    - `block_size`: the side in pixels of the blocks whose corners are searched (8).
+    - `block_angle_deg`: the corners' normals must lie within this angle of each other (25).
+    - `depth_tolerance`: and their depths within this share of each other (0.3).
+    - `split_fraction`: of the searches (Lightcuts' `SPLIT_FRACTION`).
+    """
+
+    block_size: int = 8
+    block_angle_deg: float = 25.0
+    depth_tolerance: float = 0.3
+    split_fraction: float = SPLIT_FRACTION
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_int("block_size", self.block_size, 1, 4096)
+        check_float("block_angle_deg", self.block_angle_deg, 0.0, 180.0)
+        check_float("depth_tolerance", self.depth_tolerance, 0.0, 1e30)
+        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CoherentOptions(Options):
+    """`method="coherent"` (coherent lightcuts): the common options and
+
+    - `max_block`, `min_block`: the quadtree's first and smallest blocks, in pixels (16, 2).
+    - `similarity`: the least mean Jaccard index of the samples' cuts for a block to be a leaf (0.5).
+    - `block_angle_deg`: the samples' normals must lie within this angle of each other (25).
+    - `split_fraction`: of the searches (Lightcuts' `SPLIT_FRACTION`).
+    """
+
+    max_block: int = 16
+    min_block: int = 2
+    similarity: float = 0.5
+    block_angle_deg: float = 25.0
+    split_fraction: float = SPLIT_FRACTION
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_int("max_block", self.max_block, 1, 4096)
+        check_int("min_block", self.min_block, 1, 4096)
+        check_float("similarity", self.similarity, 0.0, 1.0)
+        check_float("block_angle_deg", self.block_angle_deg, 0.0, 180.0)
+        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
 
 _LUMA = np.asarray(LUMA, np.float64)
 _SHADE_SLOTS = 1 << 17
@@ -84,8 +135,8 @@ class _Samples:
 
         t0 = time.perf_counter()
         ctx = self.ctx
-        spp = int(ctx.options.get("spp", 1))
-        o, d = ctx.scene.camera.generate_rays(spp=spp, seed=int(ctx.options.get("seed", 0)))
+        spp = int(ctx.options.spp)
+        o, d = ctx.scene.camera.generate_rays(spp=spp, seed=int(ctx.options.seed))
         rows = pixels * spp
         o, d = o[rows], d[rows]
         tracer = ctx.tracer
@@ -220,16 +271,16 @@ def shade_cuts(tree, lights, points, materials, nodes, visible) -> np.ndarray:
 
 
 def _search(ctx, tree, points, **kw):
-    from ._cuts import SPLIT_FRACTION, search
+    from ._cuts import search
 
     scene = ctx.scene
     lights = scene.lights
     tracer = ctx.tracer
     opts = ctx.options
-    kw.setdefault("split_fraction", float(opts.get("split_fraction", SPLIT_FRACTION)))
+    kw.setdefault("split_fraction", float(opts.split_fraction))
     return search(tree, lights, points, scene.material_table,
                   lambda x, n, li: tracer.visible(x, n, lights, li),
-                  error_ratio=float(opts.get("error_ratio", 0.02)), max_cut=int(opts.get("max_cut", 1000)),
+                  error_ratio=float(opts.error_ratio), max_cut=int(opts.max_cut),
                   **kw)
 
 
@@ -392,13 +443,11 @@ def render_reconstruction(ctx):
 
     t_start = time.perf_counter()
     scene, opts = ctx.scene, ctx.options
-    block_size = int(opts.get("block_size", 8))
-    if block_size < 1:
-        raise ValueError(f"block_size: must be a positive integer, got {block_size}")
-    angle = math.radians(float(opts.get("block_angle_deg", 25.0)))
+    block_size = int(opts.block_size)
+    angle = math.radians(float(opts.block_angle_deg))
     cos_max, sin_max = math.cos(angle), math.sin(angle)
-    depth_tol = float(opts.get("depth_tolerance", 0.3))
-    tree = tree_for(scene, int(opts.get("seed", 0)))
+    depth_tol = float(opts.depth_tolerance)
+    tree = tree_for(scene, int(opts.seed))
     lights = scene.lights
     materials = scene.material_table
     cam = scene.camera
@@ -730,11 +779,11 @@ def render_coherent(ctx):
 
     t_start = time.perf_counter()
     scene, opts = ctx.scene, ctx.options
-    max_block = int(opts.get("max_block", 16))
-    min_block = int(opts.get("min_block", 2))
-    similarity = float(opts.get("similarity", 0.5))
-    cos_max = math.cos(math.radians(float(opts.get("block_angle_deg", 25.0))))
-    tree = tree_for(scene, int(opts.get("seed", 0)))
+    max_block = int(opts.max_block)
+    min_block = int(opts.min_block)
+    similarity = float(opts.similarity)
+    cos_max = math.cos(math.radians(float(opts.block_angle_deg)))
+    tree = tree_for(scene, int(opts.seed))
     lights = scene.lights
     materials = scene.material_table
     cam = scene.camera

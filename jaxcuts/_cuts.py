@@ -80,6 +80,7 @@ import numpy as np
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
 from ._frontier import apply_pass, initial_pairs, scatter_initial, select_pass
 from ._lights import DIRECTIONAL, ORIENTED
+from ._options import Options, check_bool, check_float
 from ._radiometry import contribution
 
 POOL_SLOTS = 1 << 20
@@ -88,6 +89,24 @@ FIRST_CAPACITY = 64
 CAPACITY_GROWTH = 4
 SPLIT_FRACTION = 0.5
 PAIR_CALL = 1 << 14
+
+
+@dataclasses.dataclass(frozen=True)
+class LightcutsOptions(Options):
+    """`method="lightcuts"`: the common options and
+
+    - `split_fraction`: a pass splits the nodes whose bound is at least this share of the point's
+      largest bound above its threshold (`SPLIT_FRACTION`; 0: every node above it).
+    - `keep_cuts`: return the final cuts (`RenderResult.cuts`), see `render_lightcuts`.
+    """
+
+    split_fraction: float = SPLIT_FRACTION
+    keep_cuts: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
+        check_bool("keep_cuts", self.keep_cuts)
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
@@ -1173,7 +1192,7 @@ def tree_and_visibility(ctx):
     from ._tree import tree_for
 
     t0 = time.perf_counter()
-    tree = tree_for(ctx.scene, int(ctx.options.get("seed", 0)))
+    tree = tree_for(ctx.scene, ctx.options.seed)
     t_tree = time.perf_counter() - t0
     from ._embree import LightVisibility
 
@@ -1199,11 +1218,11 @@ def render_lightcuts(ctx):
     opts = ctx.options
     tree, t_tree, visibility = tree_and_visibility(ctx)
     lights = scene.lights
-    keep = bool(opts.get("keep_cuts", False))
+    keep = bool(opts.keep_cuts)
 
     res = search(tree, lights, ctx.points, scene.material_table, visibility,
-                 error_ratio=float(opts.get("error_ratio", 0.02)), max_cut=int(opts.get("max_cut", 1000)),
-                 split_fraction=float(opts.get("split_fraction", SPLIT_FRACTION)),
+                 error_ratio=float(opts.error_ratio), max_cut=int(opts.max_cut),
+                 split_fraction=float(opts.split_fraction),
                  progress=ctx.progress, return_cut=keep)
     stats = dict(res.stats)
     stats["time_tree_s"] = t_tree

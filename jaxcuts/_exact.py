@@ -14,6 +14,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._options import Options
 from ._radiometry import contribution
 from ._render import MethodOutput, RenderContext, _pixel_sums
 
@@ -79,6 +80,10 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
     bar.close()
     return out.astype(np.float32), dict(time_shading_s=t_shade, time_visibility_s=t_vis,
                                         time_accumulate_s=t_acc, shadow_rays=int(rays))
+
+
+class ExactOptions(Options):
+    """The exact sum reads none of the options (every light, every point); accepted for symmetry."""
 
 
 def render_exact(ctx: RenderContext) -> MethodOutput:

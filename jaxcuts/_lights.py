@@ -16,7 +16,7 @@ import dataclasses
 
 import numpy as np
 
-from ._scene import SceneError
+from ._errors import SceneError
 
 OMNI, ORIENTED, DIRECTIONAL = 0, 1, 2
 KIND_NAMES = ("omni", "oriented", "directional")

@@ -17,7 +17,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ._embree import tracer_for
-from ._scene import Scene, SceneError
+from ._errors import SceneError
+from ._options import Options
+from ._scene import Scene
 
 
 @dataclasses.dataclass
@@ -57,7 +59,7 @@ class RenderContext:
     scene: Scene
     tracer: Any  # jaxcuts._embree.Tracer
     points: ShadingPoints
-    options: dict
+    options: Options  # the method's own subclass, validated by `render`
     progress: bool = True
 
 
@@ -127,29 +129,36 @@ class RenderResult:
         return flat if self.pixels is None else flat[self.pixels]
 
 
-# name -> "module:function" (imported on first use)
+# name -> "module:function:OptionsClass" (imported on first use; the options class, a frozen
+# `jaxcuts._options.Options` subclass of the same module, is what the method reads)
 METHODS: dict[str, str] = {
-    "exact": "jaxcuts._exact:render_exact",
-    "lightcuts": "jaxcuts._cuts:render_lightcuts",
-    "spatial": "jaxcuts._spatial:render_spatial",
-    "reconstruction": "jaxcuts._coherence:render_reconstruction",
-    "coherent": "jaxcuts._coherence:render_coherent",
+    "exact": "jaxcuts._exact:render_exact:ExactOptions",
+    "lightcuts": "jaxcuts._cuts:render_lightcuts:LightcutsOptions",
+    "spatial": "jaxcuts._spatial:render_spatial:SpatialOptions",
+    "reconstruction": "jaxcuts._coherence:render_reconstruction:ReconstructionOptions",
+    "coherent": "jaxcuts._coherence:render_coherent:CoherentOptions",
 }
 
 DEFAULTS = dict(error_ratio=0.02, max_cut=1000, grid_res=40, angle_deg=10.0, seed=0)
 
 
-def get_method(name: str) -> Callable[[RenderContext], MethodOutput]:
+def get_method(name: str) -> tuple[Callable[[RenderContext], MethodOutput], type[Options]]:
+    """The method registered as `name` and its options class (a `SceneError` if there is none)."""
     if name not in METHODS:
         raise SceneError(f"method: unknown method {name!r} (choose from {', '.join(METHODS)})")
-    mod, fn = METHODS[name].split(":")
+    mod, fn, cls = METHODS[name].split(":")
     try:
         module = importlib.import_module(mod)
     except ModuleNotFoundError as e:
         if e.name == mod:
             raise SceneError(f"method: {name!r} is not available in this build") from None
         raise
-    return getattr(module, fn)
+    return getattr(module, fn), getattr(module, cls)
+
+
+def method_options(method: str, **kwargs) -> Options:
+    """The validated options object `render(scene, method, **kwargs)` passes to the method."""
+    return get_method(method)[1].from_kwargs(kwargs, method)
 
 
 def check_options(opts: dict, *, spp: int = 1, width: int | None = None, height: int | None = None) -> dict:
@@ -264,8 +273,8 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     t_start = time.perf_counter()
     opts = check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
                               angle_deg=angle_deg, seed=seed), spp=spp, width=width, height=height)
-    opts.update(method_options)
-    fn = get_method(method)
+    fn, options_class = get_method(method)
+    options = options_class.from_kwargs(dict(opts, spp=spp, **method_options), method)
     if width is not None or height is not None:
         scene = scene.with_camera(scene.camera.with_resolution(width, height))
     cam = scene.camera
@@ -286,7 +295,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     points = pts.subset(idx)
     camera_rays = tracer.rays_traced
     tracer.reset_stats()
-    out = fn(RenderContext(scene, tracer, points, dict(opts, spp=spp), progress))
+    out = fn(RenderContext(scene, tracer, points, options, progress))
     radiance = np.asarray(out.radiance, np.float32)
     if radiance.shape != (len(points), 3):
         raise RuntimeError(f"method {method!r} returned radiance of shape {radiance.shape}")
@@ -332,8 +341,9 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     stages = [k for k in RENDER_STAGES + tuple(out.stages) if isinstance(stats.get(k), float)]
     stats["stages"] = ",".join(stages)
     stats["time_other_s"] = max(0.0, stats["time_total_s"] - sum(stats[k] for k in stages))
-    for k, v in opts.items():
+    result_options = dict(opts, **options.as_dict())  # grid_res, angle_deg kept for every method
+    for k, v in result_options.items():
         if isinstance(v, (int, float, str, bool)):
             stats.setdefault(f"param_{k}", v)
     return RenderResult(image=image, gbuffer=gb, stats=stats, maps=maps, method=method,
-                        options=dict(opts, spp=spp), pixels=subset, cuts=out.cuts)
+                        options=result_options, pixels=subset, cuts=out.cuts)

@@ -14,12 +14,7 @@ from typing import Any
 
 import numpy as np
 
-
-class SceneError(ValueError):
-    """A scene (file or arrays) is broken, incomplete or out of range.
-
-    The message is one line and names the file (when there is one) and the field.
-    """
+from ._errors import SceneError  # noqa: F401  (re-exported: jaxcuts.SceneError)
 
 
 def _fail(field: str, msg: str, source: str | None = None) -> SceneError:

@@ -51,6 +51,8 @@ import time
 import numpy as np
 
 from ._config import njit
+from ._errors import SceneError
+from ._options import Options, check_bool, check_float, check_int
 
 # --------------------------------------------------------------------------------------------
 # 1. The grid
@@ -1945,20 +1947,13 @@ def render_spatial(ctx):
     lights = scene.lights
 
     res = spatial_search(tree, lights, ctx.points, scene.material_table, visibility, scene.bbox,
-                         error_ratio=float(opts.get("error_ratio", 0.02)),
-                         max_cut=int(opts.get("max_cut", 1000)),
-                         grid_res=int(opts.get("grid_res", 40)),
-                         angle_deg=float(opts.get("angle_deg", 10.0)),
-                         coarsen=opts.get("coarsen"), spread=opts.get("spread"),
-                         waves=opts.get("waves"),
-                         split_fraction=opts.get("split_fraction"),
-                         quorum=opts.get("quorum"), local=opts.get("local"),
-                         threshold_scale=opts.get("threshold_scale"),
-                         sample_share=opts.get("sample_share"), prune=opts.get("prune"),
-                         local_budget=opts.get("local_budget"),
-                         over_split_target=opts.get("over_split_target"),
-                         min_cluster=opts.get("min_cluster"),
-                         over_split=bool(opts.get("count_over_split", False)),
+                         error_ratio=opts.error_ratio, max_cut=opts.max_cut,
+                         grid_res=opts.grid_res, angle_deg=opts.angle_deg, coarsen=opts.coarsen,
+                         spread=opts.spread, waves=opts.waves, split_fraction=opts.split_fraction,
+                         quorum=opts.quorum, local=opts.local, threshold_scale=opts.threshold_scale,
+                         sample_share=opts.sample_share, prune=opts.prune,
+                         local_budget=opts.local_budget, over_split_target=opts.over_split_target,
+                         min_cluster=opts.min_cluster, over_split=opts.count_over_split,
                          progress=ctx.progress)
     cl = res.clustering
     final_steps = res.cuts_used[-1].steps if res.cuts_used else res.initial.steps
@@ -2000,3 +1995,58 @@ DEFAULT_PRUNE = False
 DEFAULT_LOCAL_BUDGET = 1.5
 DEFAULT_OVER_SPLIT_TARGET = 0.0
 DEFAULT_MIN_CLUSTER = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class SpatialOptions(Options):
+    """`method="spatial"`: the common options, the grid and clustering, and the cut search's
+    own (each as in `spatial_search`; the defaults are the `DEFAULT_*` constants above).
+
+    - `grid_res`, `angle_deg`: grid cells along the scene box's longest side, and the normals'
+      angle threshold of the clustering (docs/design.md §4).
+    - `coarsen`, `waves`, `spread`, `quorum`, `local`, `local_budget`, `threshold_scale`,
+      `sample_share`, `prune`, `over_split_target`, `min_cluster`, `split_fraction`: see
+      `spatial_search` (`waves` and `spread` default by `coarsen`: None).
+    - `count_over_split`: count the over-split nodes (a statistic that costs time; off).
+    """
+
+    grid_res: int = 40
+    angle_deg: float = 10.0
+    coarsen: str = DEFAULT_COARSEN
+    waves: tuple | None = None
+    spread: bool | None = None
+    split_fraction: float | None = None
+    quorum: float = DEFAULT_QUORUM
+    local: int = DEFAULT_LOCAL
+    local_budget: float = DEFAULT_LOCAL_BUDGET
+    threshold_scale: float = DEFAULT_THRESHOLD_SCALE
+    sample_share: float = DEFAULT_SAMPLE_SHARE
+    prune: bool = DEFAULT_PRUNE
+    over_split_target: float = DEFAULT_OVER_SPLIT_TARGET
+    min_cluster: int = DEFAULT_MIN_CLUSTER
+    count_over_split: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_int("grid_res", self.grid_res, 1, 4096)
+        check_float("angle_deg", self.angle_deg, 0.0, 180.0)
+        if self.coarsen not in COARSEN_MODES:
+            raise SceneError(f"coarsen: expected one of {COARSEN_MODES}, got {self.coarsen!r}")
+        if self.waves is not None:
+            w = (self.waves,) if isinstance(self.waves, int) else tuple(self.waves)
+            for k in w:
+                check_int("waves", k, 1)
+            object.__setattr__(self, "waves", w)
+        if self.spread is not None:
+            check_bool("spread", self.spread)
+        if self.split_fraction is not None:
+            check_float("split_fraction", self.split_fraction, 0.0, 1.0)
+        check_float("quorum", self.quorum, 0.0, 1.0)
+        check_int("local", self.local, 0, 64)
+        check_float("local_budget", self.local_budget, 0.0, 1e30)
+        check_float("threshold_scale", self.threshold_scale, 1.0, 1e30)
+        check_float("sample_share", self.sample_share, 0.0, 1.0, open_lo=True)
+        check_bool("prune", self.prune)
+        check_float("over_split_target", self.over_split_target, 0.0, 1e30)
+        check_int("min_cluster", self.min_cluster, 0)
+        check_bool("count_over_split", self.count_over_split)

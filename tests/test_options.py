@@ -1,0 +1,53 @@
+"""Options as typed, frozen objects, validated once by `render` (docs/design.md §7)."""
+
+import dataclasses
+
+import pytest
+
+import jaxcuts as jc
+from jaxcuts._render import METHODS, get_method, method_options
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_every_method_has_a_frozen_options_class_with_the_common_fields(method):
+    _, cls = get_method(method)
+    opts = method_options(method, error_ratio=0.01, grid_res=12, angle_deg=5.0, seed=2, spp=1)
+    assert isinstance(opts, cls) and opts.error_ratio == 0.01 and opts.seed == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.error_ratio = 0.5
+
+
+def test_method_specific_options_reach_their_method_and_typos_are_errors():
+    assert method_options("spatial", min_cluster=0, grid_res=7).min_cluster == 0
+    assert method_options("spatial", waves=4).waves == (4,)
+    assert method_options("reconstruction", block_size=4).block_size == 4
+    with pytest.raises(jc.SceneError, match="^min_clustr: not an option of method 'spatial'"):
+        method_options("spatial", min_clustr=0)
+    with pytest.raises(jc.SceneError, match="^block_size: not an option of method 'lightcuts'"):
+        method_options("lightcuts", block_size=4)
+
+
+@pytest.mark.parametrize("method, kw, field", [
+    ("spatial", dict(coarsen="merge"), "coarsen"),
+    ("spatial", dict(sample_share=0.0), "sample_share"),
+    ("spatial", dict(threshold_scale=0.5), "threshold_scale"),
+    ("spatial", dict(min_cluster=-1), "min_cluster"),
+    ("lightcuts", dict(split_fraction=2.0), "split_fraction"),
+    ("lightcuts", dict(keep_cuts="yes"), "keep_cuts"),
+    ("reconstruction", dict(block_size=0), "block_size"),
+    ("coherent", dict(similarity=1.5), "similarity"),
+    ("coherent", dict(min_block=0), "min_block"),
+])
+def test_bad_option_values_name_the_option(method, kw, field):
+    with pytest.raises(jc.SceneError, match=f"^{field}: "):
+        method_options(method, **kw)
+
+
+def test_render_rejects_an_unknown_option_before_any_work(scenes_dir):
+    import os
+
+    scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=8, height=6)
+    with pytest.raises(jc.SceneError, match="^treshold_scale: not an option"):
+        jc.render(scene, "spatial", treshold_scale=2.0)
+    res = jc.render(scene, "lightcuts", keep_cuts=True)
+    assert res.options["keep_cuts"] is True and res.options["grid_res"] == 40 and res.cuts is not None
