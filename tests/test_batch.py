@@ -189,6 +189,66 @@ def test_sweep_errors_are_one_line(tmp_path, body, msg):
     assert "\n" not in str(e.value) and str(sweep) in str(e.value)
 
 
+
+def test_sweep_stages_alone(tmp_path):
+    """The stages of `load_sweep`, callable alone: the grid's cartesian product (an override as a
+    dimension, scalars as one value), the specs in order (grid, then explicit jobs, each on the
+    defaults), and `select_jobs` on a scene override."""
+    from jaxcuts._batch import sweep as S
+
+    points = S._grid_points({"method": ["exact", "lightcuts"], "seed": 3,
+                             "overrides": {"light": {"n": [1, 2]}}}, "src")
+    assert points == [{"method": m, "seed": 3, "overrides": {"light.n": n}}
+                      for m in ("exact", "lightcuts") for n in (1, 2)]
+    scenes = S._scene_entries([{"factory": "tiny.py:tiny", "name": "a"}, "b.toml"], "src")
+    assert [(e["name"], e["kind"]) for e in scenes] == [("a", "factory"), ("b", "toml")]
+    raw = {"method": "exact", "defaults": {"spp": 2}, "grid": {"seed": [0, 1]},
+           "jobs": [{"scene": "b", "method": "lightcuts"}]}
+    specs = S._job_specs(raw, scenes, "src")
+    assert [(s["name"], spec["method"], spec.get("seed"), spec["spp"], where) for s, spec, where in specs] == [
+        ("a", "exact", 0, 2, "grid"), ("a", "exact", 1, 2, "grid"), ("b", "exact", 0, 2, "grid"),
+        ("b", "exact", 1, 2, "grid"), ("b", "lightcuts", None, 2, "jobs[0]")]
+    jobs = S._unique_jobs(specs + specs[:1], scenes, "src")  # a duplicate spec is one job
+    assert [j["scene_name"] for j in jobs] == ["a", "a", "b", "b", "b"]
+    assert len({j["job_id"] for j in jobs}) == 5
+    sweep = make_sweep(tmp_path, """
+        method = "exact"
+        [[scenes]]
+        factory = "tiny.py:tiny"
+        [grid]
+        "overrides.lights" = [3, 5]
+    """)
+    picked = B.select_jobs(B.load_sweep(sweep)["jobs"], {"overrides.lights": ["5"], "scene": "tiny"})
+    assert [j["params"]["overrides"]["lights"] for j in picked] == [5]
+    with pytest.raises(B.SweepError, match="unknown key 'nope'"):
+        B.select_jobs(jobs, {"nope": 1})
+
+
+def test_store_keeps_finished_rows(tmp_path):
+    """The results store alone: each row written once, a torn last line cut off on the next run,
+    only the error rows of the sweep's jobs moved to failed.jsonl on a retry."""
+    from jaxcuts._batch import runner, store
+
+    out = tmp_path / "out"
+    out.mkdir()
+    w = store._ResultsWriter(out, set())
+    assert w.append(dict(job_id="a", status="ok", x=float("nan")))
+    assert not w.append(dict(job_id="a", status="error"))  # never a job twice
+    assert w.append(dict(job_id="b", status="error"))
+    assert w.append(dict(job_id="c", status="error"))
+    w.close()
+    with open(out / B.RESULTS, "ab") as f:
+        f.write(b'{"job_id": "d", "sta')  # a torn write
+    rows = B.read_results(out)
+    assert [r["job_id"] for r in rows] == ["a", "b", "c"] and rows[0]["x"] is None  # strict JSON
+    jobs = [dict(job_id=k) for k in "abcd"]
+    todo, done = runner._pending_jobs(out, jobs, {"a", "b", "d"}, retry_failed=True)
+    assert (out / B.RESULTS).read_bytes().endswith(b"\n")
+    assert [j["job_id"] for j in todo] == ["b", "d"] and done == {"a", "c"}  # c is not this sweep's
+    assert [json.loads(line)["job_id"] for line in (out / B.FAILED).read_text().splitlines()] == ["b"]
+    todo, done = runner._pending_jobs(out, jobs, {"a", "b", "d"}, retry_failed=False)
+    assert [j["job_id"] for j in todo] == ["b", "d"]
+
 def test_relative_error_and_pixel_subset():
     y_exact = np.array([1.0, 2.0, 4.0, 0.0, 10.0])
     y = np.array([1.1, 1.8, 4.0, 3.0, 10.5])
