@@ -115,309 +115,27 @@ Conventions and choices (docs/design.md is silent on these):
 
 from __future__ import annotations
 
-import contextlib
 import inspect
-import math
 import sys
 import time
 import tomllib
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from . import _procedural as proc
 from ._lights import Lights
+# The schema, the typed field readers and the overrides live in _loader_fields; FIELDS,
+# parse_overrides and apply_overrides are re-exported here, their documented home.
+from ._loader_fields import (CAMERA_FIELDS, FIELDS, LIGHT_FIELDS, MATERIAL_FIELDS, MAX_BOUNCES, MAX_PHOTONS,
+                             MAX_TESSELLATION, MESH_FIELDS, SCENE_FIELDS, TOP_LEVEL, TRANSFORM_FIELDS,
+                             _boolean, _check_fields, _context, _count, _Err, _number, _numeric_array,
+                             _one_line, _REQUIRED, _rgb_field, _string, _vector, apply_overrides,
+                             parse_overrides)
 from ._scene import BlinnPhong, Camera, Diffuse, Mesh, Scene, SceneError
 
 __all__ = ["load_scene", "build_scene", "parse_overrides", "apply_overrides", "FIELDS"]
-
-_REQUIRED = object()
-
-TOP_LEVEL = ("scene", "camera", "materials", "mesh", "light")
-SCENE_FIELDS = ("name", "seed", "description")
-CAMERA_FIELDS = ("eye", "target", "up", "fov_deg", "width", "height")
-MATERIAL_FIELDS = {"diffuse": ("type", "albedo"),
-                   "blinnphong": ("type", "albedo", "specular", "exponent")}
-MESH_COMMON = ("material", "transform", "smooth", "name", "instances")
-MESH_FIELDS = {
-    "file": ("file", "materials", "material_map") + MESH_COMMON,
-    "box": ("shape", "center", "size") + MESH_COMMON,
-    "plane": ("shape", "center", "size", "normal", "subdivisions") + MESH_COMMON,
-    "sphere": ("shape", "center", "radius", "segments", "rings") + MESH_COMMON,
-    "cylinder": ("shape", "base", "axis", "radius", "height", "segments", "rings", "caps") + MESH_COMMON,
-    "procedural": ("shape", "generator", "params", "transform", "smooth", "name"),
-}
-TRANSFORM_FIELDS = ("scale", "rotate_deg", "axis", "translate")
-LIGHT_FIELDS = {
-    "omni": ("type", "position", "intensity"),
-    "oriented": ("type", "position", "normal", "intensity"),
-    "directional": ("type", "direction", "irradiance"),
-    "rectangle": ("type", "center", "edge_u", "edge_v", "radiance", "count", "two_sided", "seed"),
-    "cylinder": ("type", "base", "axis", "radius", "height", "radiance", "count", "seed"),
-    "sphere": ("type", "center", "radius", "radiance", "count", "seed"),
-    "environment": ("type", "file", "sky", "count", "scale", "rotation_deg", "seed"),
-    "vpl": ("type", "photons", "bounces", "clamp", "seed"),
-    "mesh": ("type", "mesh", "groups", "radiance", "count", "two_sided", "seed"),
-}
-FIELDS = dict(top=TOP_LEVEL, scene=SCENE_FIELDS, camera=CAMERA_FIELDS, materials=MATERIAL_FIELDS,
-              mesh=MESH_FIELDS, transform=TRANSFORM_FIELDS, light=LIGHT_FIELDS)
-
-MAX_COUNT = 10_000_000  # samples per emitter / environment
-MAX_PHOTONS = 50_000_000
-MAX_BOUNCES = 64
-MAX_TESSELLATION = 4096
-
-
-class _Err(SceneError):
-    """A loader error whose message already names its field (the file is added at the top)."""
-
-
-def _one_line(msg: str) -> str:
-    return " ".join(str(msg).split("\n")).strip()
-
-
-@contextlib.contextmanager
-def _context(field: str):
-    """Prefix errors raised by the scene classes / light samplers with the entry they come from."""
-    try:
-        yield
-    except _Err:
-        raise
-    except (SceneError, ValueError, TypeError, KeyError, OverflowError) as e:
-        msg = _one_line(e.args[0] if isinstance(e, KeyError) and e.args else e)
-        raise _Err(f"{field}: {msg}") from None
-
-
-# ----------------------------------------------------------------------------------------------
-# Typed field readers (each names the full field path in its error)
-# ----------------------------------------------------------------------------------------------
-def _check_fields(table, allowed, where: str, what: str = "field"):
-    if not isinstance(table, dict):
-        raise _Err(f"{where}: expected a table, got {type(table).__name__}")
-    unknown = [k for k in table if k not in allowed]
-    if unknown:
-        raise _Err(f"{where}.{unknown[0]}: unknown {what} (allowed: {', '.join(allowed)})")
-
-
-def _present(table: dict, key: str, where: str, default):
-    if key in table:
-        return True
-    if default is _REQUIRED:
-        raise _Err(f"{where}.{key}: missing required field")
-    return False
-
-
-def _number(table, key, where, *, default=_REQUIRED, lo=None, hi=None, lo_open=False, hi_open=False,
-            integer=False):
-    if not _present(table, key, where, default):
-        return default
-    val = table[key]
-    kind = "an integer" if integer else "a number"
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or (integer and not isinstance(val, int)):
-        raise _Err(f"{where}.{key}: expected {kind}, got {val!r}")
-    if not math.isfinite(val):
-        raise _Err(f"{where}.{key}: must be finite, got {val!r}")
-    bad_lo = lo is not None and (val <= lo if lo_open else val < lo)
-    bad_hi = hi is not None and (val >= hi if hi_open else val > hi)
-    if bad_lo or bad_hi:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open or hi is None else "]"
-        rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
-        raise _Err(f"{where}.{key}: must be in {rng}, got {val!r}")
-    return val
-
-
-def _numeric_array(val, key, where, tail: int | None = 3, *, allow_scalar=False) -> np.ndarray:
-    """A float array whose last axis is `tail` (or a scalar, when allowed), every entry a number."""
-    def flat(x):
-        if isinstance(x, list):
-            for y in x:
-                yield from flat(y)
-        else:
-            yield x
-
-    for x in flat(val):
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
-            raise _Err(f"{where}.{key}: expected numbers, got {x!r}")
-    try:
-        arr = np.asarray(val, dtype=np.float64)
-    except ValueError:
-        raise _Err(f"{where}.{key}: ragged array {val!r}") from None
-    if arr.ndim == 0:
-        if not allow_scalar:
-            raise _Err(f"{where}.{key}: expected a {tail}-vector, got {val!r}")
-    elif tail is not None and arr.shape[-1] != tail:
-        raise _Err(f"{where}.{key}: expected {tail} components, got shape {list(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        raise _Err(f"{where}.{key}: values must be finite")
-    return arr
-
-
-def _vector(table, key, where, *, default=_REQUIRED, n=3, nonzero=False, positive=False,
-            allow_scalar=False, many=False):
-    """A `n`-vector (``many``: also a list of them, returned as ``(k, n)``)."""
-    if not _present(table, key, where, default):
-        return None if default is None else np.asarray(default, np.float64)
-    arr = _numeric_array(table[key], key, where, n, allow_scalar=allow_scalar)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.ndim > (2 if many else 1) or (arr.ndim == 2 and len(arr) == 0):
-        raise _Err(f"{where}.{key}: expected a {n}-vector{' or a list of them' if many else ''}, "
-                   f"got shape {list(arr.shape)}")
-    if nonzero and np.any(np.linalg.norm(arr, axis=-1) < 1e-12):
-        raise _Err(f"{where}.{key}: must be non-zero")
-    if positive and np.any(arr <= 0):
-        raise _Err(f"{where}.{key}: components must be positive, got {arr.tolist()}")
-    return arr
-
-
-def _rgb_field(table, key, where, *, default=_REQUIRED, per_row: bool = False):
-    """A non-negative RGB (or grey number); with `per_row` also a list of RGB rows."""
-    if not _present(table, key, where, default):
-        return default
-    arr = _numeric_array(table[key], key, where, None, allow_scalar=True)
-    ok = arr.ndim == 0 or arr.shape == (3,) or (per_row and arr.ndim == 2 and arr.shape[1] == 3) \
-        or (per_row and arr.ndim == 1)
-    if not ok:
-        raise _Err(f"{where}.{key}: expected a number or an RGB triple, got shape {list(arr.shape)}")
-    if np.any(arr < 0):
-        raise _Err(f"{where}.{key}: must be non-negative, got {table[key]!r}")
-    return arr
-
-
-def _string(table, key, where, *, default=_REQUIRED, choices=None):
-    if not _present(table, key, where, default):
-        return default
-    val = table[key]
-    if not isinstance(val, str):
-        raise _Err(f"{where}.{key}: expected a string, got {val!r}")
-    if choices is not None and val not in choices:
-        raise _Err(f"{where}.{key}: unknown value {val!r} (allowed: {', '.join(choices)})")
-    return val
-
-
-def _boolean(table, key, where, *, default=_REQUIRED):
-    if not _present(table, key, where, default):
-        return default
-    val = table[key]
-    if not isinstance(val, bool):
-        raise _Err(f"{where}.{key}: expected true or false, got {val!r}")
-    return val
-
-
-def _count(table, key, where, *, default=_REQUIRED, hi=MAX_COUNT, lo=1):
-    return _number(table, key, where, default=default, lo=lo, hi=hi, integer=True)
-
-
-# ----------------------------------------------------------------------------------------------
-# Overrides
-# ----------------------------------------------------------------------------------------------
-def _parse_value(text: str):
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text.strip()
-
-
-def parse_overrides(overrides) -> list[tuple[str, Any]]:
-    """Normalise overrides: a dict ``{path: value}`` (string values are parsed as TOML values) or a
-    list of ``"path=value"`` strings. Returns ``[(path, value), ...]`` in order."""
-    if overrides is None:
-        return []
-    out = []
-    if isinstance(overrides, dict):
-        for k, v in overrides.items():
-            out.append((str(k).strip(), _parse_value(v) if isinstance(v, str) else v))
-        return out
-    if isinstance(overrides, str):
-        overrides = [overrides]
-    for item in overrides:
-        if not isinstance(item, str) or "=" not in item:
-            raise SceneError(f"override {item!r}: expected key=value")
-        k, v = item.split("=", 1)
-        if not k.strip():
-            raise SceneError(f"override {item!r}: empty key")
-        out.append((k.strip(), _parse_value(v.strip())))
-    return out
-
-
-_ALIASES = {"lights": "light", "meshes": "mesh", "material": "materials"}
-
-
-def _select(entries: list, selector: str, key: str, what: str, type_keys: tuple[str, ...]) -> dict:
-    if selector.lstrip("-").isdigit():
-        i = int(selector)
-        if not 0 <= i < len(entries):
-            raise SceneError(f"override {key!r}: {what} index {i} out of range (the file has "
-                             f"{len(entries)} {what} entr{'y' if len(entries) == 1 else 'ies'})")
-        return entries[i]
-    match = [e for e in entries if isinstance(e, dict) and any(e.get(t) == selector for t in type_keys)]
-    if len(match) != 1:
-        why = "no" if not match else f"{len(match)}"
-        raise SceneError(f"override {key!r}: {why} {what} entries of type {selector!r} "
-                         f"(select one by index)")
-    return match[0]
-
-
-def _table_fields(section: str, table: dict) -> tuple[str, ...] | None:
-    """The allowed fields of an entry of `section` given its (current) type, or None if unknown."""
-    if section == "light":
-        return LIGHT_FIELDS.get(table.get("type"))
-    if section == "mesh":
-        if "file" in table and "shape" not in table:
-            return MESH_FIELDS["file"]
-        return MESH_FIELDS.get(table.get("shape"))
-    return None
-
-
-def apply_overrides(data: dict, overrides) -> dict:
-    """Apply dotted-path overrides to a parsed scene dict in place (and return it)."""
-    for key, value in parse_overrides(overrides):
-        parts = key.split(".")
-        if any(not p for p in parts):
-            raise SceneError(f"override {key!r}: empty path component")
-        head = _ALIASES.get(parts[0], parts[0])
-        if head in ("scene", "camera"):
-            allowed = SCENE_FIELDS if head == "scene" else CAMERA_FIELDS
-            if len(parts) != 2 or parts[1] not in allowed:
-                raise SceneError(f"override {key!r}: unknown field (allowed: "
-                                 f"{', '.join(head + '.' + a for a in allowed)})")
-            data.setdefault(head, {})[parts[1]] = value
-        elif head == "materials":
-            if len(parts) != 3:
-                raise SceneError(f"override {key!r}: expected materials.NAME.FIELD")
-            allowed = sorted({f for fs in MATERIAL_FIELDS.values() for f in fs})
-            if parts[2] not in allowed:
-                raise SceneError(f"override {key!r}: unknown material field (allowed: {', '.join(allowed)})")
-            mats = data.setdefault("materials", {})
-            if not isinstance(mats, dict):
-                raise SceneError(f"override {key!r}: materials is not a table")
-            mats.setdefault(parts[1], {})[parts[2]] = value
-        elif head in ("mesh", "light"):
-            if len(parts) < 3:
-                raise SceneError(f"override {key!r}: expected {head}.INDEX.FIELD or {head}.TYPE.FIELD")
-            entries = data.get(head, [])
-            if not isinstance(entries, list):
-                raise SceneError(f"override {key!r}: {head} is not an array of tables")
-            type_keys = ("type",) if head == "light" else ("shape", "generator")
-            table = _select(entries, parts[1], key, head, type_keys)
-            allowed = _table_fields(head, table)
-            if allowed is not None and parts[2] not in allowed:
-                raise SceneError(f"override {key!r}: unknown field {parts[2]!r} "
-                                 f"(allowed: {', '.join(allowed)})")
-            for p in parts[2:-1]:
-                sub = table.setdefault(p, {})
-                if not isinstance(sub, dict):
-                    raise SceneError(f"override {key!r}: {p!r} is not a table")
-                table = sub
-            table[parts[-1]] = value
-        else:
-            raise SceneError(f"override {key!r}: unknown section {parts[0]!r} (allowed: "
-                             f"{', '.join(TOP_LEVEL)})")
-    return data
-
 
 # ----------------------------------------------------------------------------------------------
 # Building
@@ -807,17 +525,52 @@ def build_scene(data: dict, *, base_dir=".", source: str | None = None, width: i
 
 
 def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
+    """The sections in order: [scene], [camera], [materials.*], [[mesh]], [[light]] (VPLs last:
+    they are traced in the scene the other lights light)."""
     t_start = time.perf_counter()
     unknown = [k for k in data if k not in TOP_LEVEL]
     if unknown:
         raise _Err(f"{unknown[0]}: unknown section (allowed: {', '.join(TOP_LEVEL)})")
-    # [scene]
+    name, scene_seed = _scene_table(data, src)
+    camera = _camera(data, width, height)
+    materials = _materials(data)
+    t0 = time.perf_counter()
+    per_entry: dict = {}
+    meshes = _meshes(data, materials, base_dir, src, per_entry)
+    t_geometry = time.perf_counter() - t0
+    n_tri = sum(len(m.faces) for m in meshes)
+    _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
+    t0 = time.perf_counter()
+    primary_lights, vpl_entries, light_info = _primary_lights(data, per_entry, base_dir, scene_seed)
+    t_lights = time.perf_counter() - t0
+    if vpl_entries and len(primary_lights) == 0:
+        raise _Err(f"{vpl_entries[0][2]}: VPLs need at least one non-VPL light to be traced from")
+    with _context("scene"):
+        scene = Scene(meshes, primary_lights, camera, name=name, source=src)
+    _log(progress, f"{src}: {len(primary_lights):,} lights sampled ({t_lights:.2f} s)")
+    t_vpl = t_embree = 0.0
+    if vpl_entries:
+        scene, t_embree, t_vpl = _with_vpls(scene, primary_lights, vpl_entries, light_info, src, progress)
+    scene.info.update(
+        file=src, seed=scene_seed, light_entries=light_info, light_counts=scene.lights.counts(),
+        time_geometry_s=t_geometry, time_lights_s=t_lights, time_embree_build_s=t_embree,
+        time_vpl_s=t_vpl, time_load_s=time.perf_counter() - t_start,
+    )
+    return scene
+
+
+def _scene_table(data: dict, src: str) -> tuple[str, int]:
+    """[scene]: the name (default: the file's stem) and the base seed."""
     meta = data.get("scene", {})
     _check_fields(meta, SCENE_FIELDS, "scene")
     name = _string(meta, "name", "scene", default=Path(src).stem)
     scene_seed = _count(meta, "seed", "scene", default=0, lo=0, hi=2 ** 31 - 1)
     _string(meta, "description", "scene", default=None)
-    # [camera]
+    return name, scene_seed
+
+
+def _camera(data: dict, width, height) -> Camera:
+    """[camera], its resolution replaced by `width` / `height` when given."""
     if "camera" not in data:
         raise _Err("camera: missing required section [camera]")
     cam = data["camera"]
@@ -825,13 +578,17 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
     w = width if width is not None else _count(cam, "width", "camera", default=640, hi=16384)
     h = height if height is not None else _count(cam, "height", "camera", default=480, hi=16384)
     with _context("camera"):
-        camera = Camera(eye=tuple(_vector(cam, "eye", "camera")),
-                        target=tuple(_vector(cam, "target", "camera")),
-                        up=tuple(_vector(cam, "up", "camera", default=(0.0, 1.0, 0.0), nonzero=True)),
-                        fov_deg=_number(cam, "fov_deg", "camera", default=60.0, lo=0, hi=180, lo_open=True,
-                                        hi_open=True),
-                        width=w, height=h)
-    # [materials.*]
+        return Camera(eye=tuple(_vector(cam, "eye", "camera")),
+                      target=tuple(_vector(cam, "target", "camera")),
+                      up=tuple(_vector(cam, "up", "camera", default=(0.0, 1.0, 0.0), nonzero=True)),
+                      fov_deg=_number(cam, "fov_deg", "camera", default=60.0, lo=0, hi=180, lo_open=True,
+                                      hi_open=True),
+                      width=w, height=h)
+
+
+def _materials(data: dict) -> dict:
+    """[materials.*] by name; a table named like a procedural generator's material starts from
+    the generator's default for it."""
     mats_t = data.get("materials", {})
     if not isinstance(mats_t, dict):
         raise _Err("materials: expected tables [materials.NAME]")
@@ -842,20 +599,17 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
     materials = {}
     for mname, table in mats_t.items():
         materials[mname] = _material(table, f"materials.{mname}", gen_defaults.get(mname))
-    # [[mesh]]
-    t0 = time.perf_counter()
-    per_entry: dict = {}
-    meshes = _meshes(data, materials, base_dir, src, per_entry)
-    t_geometry = time.perf_counter() - t0
-    n_tri = sum(len(m.faces) for m in meshes)
-    _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
-    # [[light]]
+    return materials
+
+
+def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int):
+    """[[light]] but VPLs: ``(the lights, concatenated; the VPL entries as (index, table, field,
+    seed) to trace later; one info dict per non-VPL entry)``."""
     entries = data.get("light")
     if entries is None or (isinstance(entries, list) and not entries):
         raise _Err("light: the scene has no lights (add at least one [[light]] table)")
     if not isinstance(entries, list):
         raise _Err("light: expected an array of tables ([[light]])")
-    t0 = time.perf_counter()
     primary: list[Lights] = []
     vpl_entries = []
     light_info = []
@@ -884,46 +638,40 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
         n = sum(len(x) for x in lights)
         primary.extend(lights)
         light_info.append(dict(entry=where, type=kind, lights=n))
-    primary_lights = Lights.concat(primary)
-    t_lights = time.perf_counter() - t0
-    if vpl_entries and len(primary_lights) == 0:
-        raise _Err(f"{vpl_entries[0][2]}: VPLs need at least one non-VPL light to be traced from")
-    with _context("scene"):
-        scene = Scene(meshes, primary_lights, camera, name=name, source=src)
-    _log(progress, f"{src}: {len(primary_lights):,} lights sampled ({t_lights:.2f} s)")
-    t_vpl = t_embree = 0.0
-    if vpl_entries:
-        from . import _sources as sources
-        from ._embree import tracer_for
+    return Lights.concat(primary), vpl_entries, light_info
 
-        t0 = time.perf_counter()
-        tracer = tracer_for(scene)
-        t_embree = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        vpls = []
-        for i, light, where, seed in vpl_entries:
-            photons = _count(light, "photons", where, hi=MAX_PHOTONS)
-            bounces = _count(light, "bounces", where, default=2, hi=MAX_BOUNCES)
-            clamp = _number(light, "clamp", where, default=None, lo=0, lo_open=True)
-            with _context(where):
-                v = sources.instant_radiosity(scene, tracer, primary_lights, photons=photons,
-                                              bounces=bounces, clamp=clamp, seed=seed)
-            if len(v) == 0:
-                warnings.warn(f"{src}: {where}: instant radiosity left no VPLs (every photon escaped)",
-                              stacklevel=3)
-            vpls.append(v)
-            light_info.insert(i, dict(entry=where, type="vpl", lights=len(v)))
-        t_vpl = time.perf_counter() - t0
-        tracer.reset_stats()
-        scene = scene.with_lights(Lights.concat([primary_lights, *vpls]))
-        _log(progress, f"{src}: {sum(len(v) for v in vpls):,} VPLs traced (Embree build {t_embree:.2f} s, "
-                       f"tracing {t_vpl:.2f} s)")
-    scene.info.update(
-        file=src, seed=scene_seed, light_entries=light_info, light_counts=scene.lights.counts(),
-        time_geometry_s=t_geometry, time_lights_s=t_lights, time_embree_build_s=t_embree,
-        time_vpl_s=t_vpl, time_load_s=time.perf_counter() - t_start,
-    )
-    return scene
+
+def _with_vpls(scene: Scene, primary_lights: Lights, vpl_entries: list, light_info: list, src: str,
+               progress: bool):
+    """Trace the VPL entries from the primary lights (instant radiosity) and add them; their info
+    goes into `light_info` at their entries' places. Returns ``(scene, Embree build s, tracing s)``."""
+    from . import _sources as sources
+    from ._embree import tracer_for
+
+    t0 = time.perf_counter()
+    tracer = tracer_for(scene)
+    t_embree = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    vpls = []
+    for i, light, where, seed in vpl_entries:
+        photons = _count(light, "photons", where, hi=MAX_PHOTONS)
+        bounces = _count(light, "bounces", where, default=2, hi=MAX_BOUNCES)
+        clamp = _number(light, "clamp", where, default=None, lo=0, lo_open=True)
+        with _context(where):
+            v = sources.instant_radiosity(scene, tracer, primary_lights, photons=photons,
+                                          bounces=bounces, clamp=clamp, seed=seed)
+        if len(v) == 0:
+            # stacklevel 4 = build_scene's caller (frames: this step, _build, build_scene, it)
+            warnings.warn(f"{src}: {where}: instant radiosity left no VPLs (every photon escaped)",
+                          stacklevel=4)
+        vpls.append(v)
+        light_info.insert(i, dict(entry=where, type="vpl", lights=len(v)))
+    t_vpl = time.perf_counter() - t0
+    tracer.reset_stats()
+    scene = scene.with_lights(Lights.concat([primary_lights, *vpls]))
+    _log(progress, f"{src}: {sum(len(v) for v in vpls):,} VPLs traced (Embree build {t_embree:.2f} s, "
+                   f"tracing {t_vpl:.2f} s)")
+    return scene, t_embree, t_vpl
 
 
 def load_scene(path, overrides: dict | list[str] | None = None, *, width: int | None = None,
