@@ -215,8 +215,6 @@ def load_mesh_file(path, *, material_map="auto", transform=None, default_materia
 
     Raises `SceneError` naming the file when it is missing or holds no triangles.
     """
-    import trimesh
-
     path = Path(path)
     source = os.fspath(path)
     if not path.is_file():
@@ -225,6 +223,34 @@ def load_mesh_file(path, *, material_map="auto", transform=None, default_materia
     default_material = default_material if default_material is not None else Diffuse((0.8, 0.8, 0.8))
     prefix = name if name is not None else path.stem
     is_obj = path.suffix.lower() == ".obj"
+    meshes = []
+    for geom_name, g, tf in _geometries(path, source, is_obj):
+        full = tf if m is None else m @ tf
+        verts, faces, normals = _placed(g, full)
+        info = _mtl_info(g) if is_obj else None
+        group = info["name"] if info and info["name"] else str(geom_name)
+        material = _group_material(_resolve_rule(material_map, group), info, default_material, group, source)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # degenerate triangles of real scans: counted below
+            mesh = Mesh(verts, faces, material=material, normals=normals, name=f"{prefix}:{group}",
+                        source=source)
+        mesh.group = group
+        mesh.dropped_triangles = len(faces) - len(mesh.faces)
+        if info is not None:
+            mesh.mtl = dict(name=info["name"], kd=info["kd"], ks=info["ks"], ns=info["ns"],
+                            illum=info["illum"], ke=info["ke"],
+                            texture=info["image"] is not None)
+        else:
+            mesh.mtl = None
+        meshes.append(mesh)
+    return meshes
+
+
+def _geometries(path: Path, source: str, is_obj: bool) -> list:
+    """``(name, trimesh.Trimesh, 4x4 node transform)`` of every non-empty geometry of the file (a
+    trimesh Scene is flattened through its graph), an OBJ's in file order."""
+    import trimesh
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -246,54 +272,43 @@ def load_mesh_file(path, *, material_map="auto", transform=None, default_materia
         raise SceneError(f"{source}: no triangles in mesh file")
     if is_obj and len(geoms) > 1:
         geoms = _file_order(path, geoms)
-    meshes = []
-    for geom_name, g, tf in geoms:
-        full = tf if m is None else m @ tf
-        verts = np.asarray(g.vertices, np.float64)
-        verts = verts @ full[:3, :3].T + full[:3, 3]
-        normals = None
-        if "vertex_normals" in g._cache and len(g.vertex_normals) == len(verts):
-            normal_matrix = np.linalg.inv(full[:3, :3]).T
-            normals = np.asarray(g.vertex_normals, np.float64) @ normal_matrix.T
-            if not np.all(np.isfinite(normals)) or np.any(np.linalg.norm(normals, axis=1) < 1e-12):
-                normals = None
-        faces = np.asarray(g.faces)
-        if np.linalg.det(full[:3, :3]) < 0:
-            faces = faces[:, ::-1]  # a mirror keeps the winding outward
-        if verts.shape[0] > 0 and faces.size:
-            used, inverse = np.unique(faces.ravel(), return_inverse=True)
-            if len(used) < len(verts):  # a group of a shared vertex list: keep its own vertices
-                verts, faces = verts[used], inverse.reshape(faces.shape)
-                normals = None if normals is None else normals[used]
-        info = _mtl_info(g) if is_obj else None
-        group = info["name"] if info and info["name"] else str(geom_name)
-        rule = _resolve_rule(material_map, group)
-        if isinstance(rule, (Diffuse, BlinnPhong)):
-            material = rule
-        elif rule in ("auto", "diffuse"):
-            if info is None:
-                material = default_material
-            else:
-                tex = _texture_mean(info["image"]) if info["image"] is not None else None
-                material = mtl_material(info["kd"], None if rule == "diffuse" else info["ks"],
-                                        info["ns"], info["illum"], tex)
-        else:
-            raise SceneError(f"{source}: material_map rule for {group!r} must be a material, "
-                             f"'auto' or 'diffuse', got {rule!r}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # degenerate triangles of real scans: counted below
-            mesh = Mesh(verts, faces, material=material, normals=normals, name=f"{prefix}:{group}",
-                        source=source)
-        mesh.group = group
-        mesh.dropped_triangles = len(faces) - len(mesh.faces)
-        if info is not None:
-            mesh.mtl = dict(name=info["name"], kd=info["kd"], ks=info["ks"], ns=info["ns"],
-                            illum=info["illum"], ke=info["ke"],
-                            texture=info["image"] is not None)
-        else:
-            mesh.mtl = None
-        meshes.append(mesh)
-    return meshes
+    return geoms
+
+
+def _placed(g, full: np.ndarray):
+    """A geometry's ``(vertices, faces, normals or None)`` moved by `full`: the file's own normals
+    only, by the inverse transpose; a group's own vertices only."""
+    verts = np.asarray(g.vertices, np.float64)
+    verts = verts @ full[:3, :3].T + full[:3, 3]
+    normals = None
+    if "vertex_normals" in g._cache and len(g.vertex_normals) == len(verts):
+        normal_matrix = np.linalg.inv(full[:3, :3]).T
+        normals = np.asarray(g.vertex_normals, np.float64) @ normal_matrix.T
+        if not np.all(np.isfinite(normals)) or np.any(np.linalg.norm(normals, axis=1) < 1e-12):
+            normals = None
+    faces = np.asarray(g.faces)
+    if np.linalg.det(full[:3, :3]) < 0:
+        faces = faces[:, ::-1]  # a mirror keeps the winding outward
+    if verts.shape[0] > 0 and faces.size:
+        used, inverse = np.unique(faces.ravel(), return_inverse=True)
+        if len(used) < len(verts):  # a group of a shared vertex list: keep its own vertices
+            verts, faces = verts[used], inverse.reshape(faces.shape)
+            normals = None if normals is None else normals[used]
+    return verts, faces, normals
+
+
+def _group_material(rule, info: dict | None, default_material, group: str, source: str):
+    """The material of a group under its `material_map` rule (a material, "auto" or "diffuse")."""
+    if isinstance(rule, (Diffuse, BlinnPhong)):
+        return rule
+    if rule in ("auto", "diffuse"):
+        if info is None:
+            return default_material
+        tex = _texture_mean(info["image"]) if info["image"] is not None else None
+        return mtl_material(info["kd"], None if rule == "diffuse" else info["ks"],
+                            info["ns"], info["illum"], tex)
+    raise SceneError(f"{source}: material_map rule for {group!r} must be a material, "
+                     f"'auto' or 'diffuse', got {rule!r}")
 
 
 def find_groups(meshes, pattern=LIGHT_PATTERN) -> list[Mesh]:
