@@ -651,8 +651,17 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
     if total <= 0:
         return Lights.empty()
     rng = np.random.default_rng(seed)
+    # One generator through every step, in this order: the draws (and so the VPLs) are those of
+    # a given seed.
+    origin, direction, flux = _emit_photons(emitters, power, power_y, n, rng, center, radius, eps)
+    out_pos, out_nrm, out_int = _trace_bounces(scene, tracer, origin, direction, flux, nb, rng, eps)
+    return _vpl_lights(out_pos, out_nrm, out_int, clamp)
 
-    # 1. Emission.
+
+def _emit_photons(emitters: Lights, power, power_y, n: int, rng, center, radius: float, eps: float):
+    """Step 1 of `instant_radiosity`: ``(origins, directions, RGB fluxes)`` of `n` photons, their
+    emitters drawn by stratified inversion of the luminance power CDF."""
+    total = float(power_y.sum())
     cdf = np.cumsum(power_y) / total
     u = (np.arange(n) + rng.random(n)) / n
     last = int(np.flatnonzero(power_y > 0)[-1])
@@ -679,8 +688,12 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
         origin[sel] = (center + (radius * 1.001 + 2 * eps) * w
                        + (r * np.cos(a))[:, None] * t + (r * np.sin(a))[:, None] * b)
         direction[sel] = -w
+    return origin, direction, flux
 
-    # 2. Bounces, one Embree batch each.
+
+def _trace_bounces(scene, tracer, origin, direction, flux, nb: int, rng, eps: float):
+    """Step 2 of `instant_radiosity`: `nb` bounces, one Embree batch each; a VPL at every lit hit.
+    Returns per-bounce lists of VPL positions, normals and intensities."""
     albedo_table = scene.material_table.albedo.astype(np.float64)
     out_pos, out_nrm, out_int = [], [], []
     for bounce in range(nb):
@@ -709,7 +722,11 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
         below = np.einsum("ij,ij->i", direction, ng)
         direction = np.where((below < 0)[:, None], direction - 2 * below[:, None] * ng, direction)
         origin = pos + eps * ng
+    return out_pos, out_nrm, out_int
 
+
+def _vpl_lights(out_pos: list, out_nrm: list, out_int: list, clamp) -> Lights:
+    """Step 3 of `instant_radiosity`: the VPLs as oriented lights, clamped when asked."""
     if not out_pos:
         return Lights.empty()
     position = np.concatenate(out_pos)
