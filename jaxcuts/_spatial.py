@@ -686,14 +686,52 @@ def _add_stats(acc: dict, st: dict, prefix: str = ""):
             acc[prefix + k] = acc.get(prefix + k, 0) + st[k]
 
 
+MAIN_GROUP_SHARE = 0.1
+
+
+def _width_groups(size: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """The search calls of one wave: ``(width, positions)`` per call, from the start cuts' sizes.
+
+    A call pads its start rows to one width (a power of two, at least 8), and every call is its
+    own series of passes, whose fixed cost (kernel dispatch, selection, an Embree batch) is paid
+    per pass whatever the points in it. So the groups by width are merged where padding costs
+    little: every group narrower than the widest that holds `MAIN_GROUP_SHARE` of the points
+    joins it (a narrow start, the roots of the small clusters' points, grows to that width
+    anyway), and wider groups join
+    the next while their points fit in one pool of the wider capacity (no queue). Measured on
+    the study at 160x120, one core: the roots' 6,351 points in their own call took 213 passes
+    and 1.16 s, the 2,589 samples 172 passes and 0.37 s; in one call, 230 passes and 1.36 s,
+    and the whole render 5 % less (medians of 7, interleaved).
+    """
+    from ._cuts import POOL_SLOTS, _capacities
+
+    width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
+    widths, counts = np.unique(width, return_counts=True)
+    if len(widths) == 0:
+        return []
+    main = int(widths[counts >= MAIN_GROUP_SHARE * counts.sum()].max())
+    width = np.maximum(width, main)
+    groups: list[tuple[int, np.ndarray]] = []
+    for wdt in np.unique(width):
+        sel = np.nonzero(width == wdt)[0]
+        if groups and int(wdt) > main:
+            w0, sel0 = groups[-1]
+            rows = POOL_SLOTS // _capacities(int(wdt), 1 << 30)[0]
+            if w0 > main and len(sel0) + len(sel) <= rows:
+                groups[-1] = (int(wdt), np.concatenate([sel0, sel]))
+                continue
+        groups.append((int(wdt), sel))
+    return groups
+
+
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
                       cluster, *, error_ratio, max_cut, split_fraction, over_split: bool | str,
                       return_cut: bool | str, progress: bool, acc: dict):
     """Per-point searches of the points `idx`, each from its cluster's cut (docs/design.md §4.4).
     `over_split`: count both over-splits (True), only the paper's (``"paper"``) or none.
 
-    Points are grouped by the width of their frontier (powers of two) so that the frontiers of a
-    call are not padded to the widest cut of the image. The groups (a large one split in parts)
+    Points are grouped by the width of their frontier (powers of two, `_width_groups`) so that
+    the frontiers of a call are not padded to the widest cut of the image. The groups (a large one split in parts)
     are independent `search` calls of one thread each, run concurrently on
     `jaxcuts._embree.num_threads` threads, the largest first: a group too small for the search's
     own split would otherwise leave a core idle. A point's cut depends on no other point, so the
@@ -712,11 +750,9 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
         return out, cut_parts
     cid = cluster[idx]
     size = cuts.size[cid]
-    width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
     threads = num_threads()
     tasks = []
-    for wdt in np.unique(width):
-        group_sel = np.nonzero(width == wdt)[0]
+    for wdt, group_sel in _width_groups(size):
         # bounded memory: the final cuts and the over-split count hold (points, max cut) arrays
         # (int64 temporaries), so a call takes at most 2^23 frontier slots' worth of points
         step = max(4096, (1 << 23) // int(wdt))
@@ -1573,8 +1609,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
       every later point.
     - `min_cluster` (default `DEFAULT_MIN_CLUSTER`; 0: off): the fallback of clusters too small to
       pay for their representative and samples. The points of a cluster of fewer points are
-      searched from the tree's roots, as Lightcuts does, in the same search call as the last wave
-      (no pass of their own), and its representative is not searched. Decided from the cluster
+      searched from the tree's roots, as Lightcuts does, in the first wave's search calls beside
+      the samples (`_width_groups`: no passes of their own; they are no samples), and its
+      representative is not searched. Decided from the cluster
       sizes alone, before any search; ``stats["fallback_points"]`` counts those points.
     - `over_split`: count the over-split nodes (needs the final cuts and one bound per cut node
       more; its time is reported as ``time_over_split_s``).
@@ -1750,13 +1787,13 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
         wave = np.where(rank < first, 0, wave)
     else:
         wave = np.zeros(n, np.int64)
-    # the fallback: points of small clusters start from the roots, in the last wave
+    # the fallback: points of small clusters start from the roots (their cluster's cut), in the
+    # first wave: full searches like the samples', in the same calls (`_width_groups`), and
+    # never samples themselves
     searched = clustering.size >= min_cl
     fallback = ~searched[clustering.cluster] if n else np.zeros(0, bool)
-    last_w = int(wave[~fallback].max(initial=0))
-    wave[fallback] = last_w
+    wave[fallback] = 0
     stats["fallback_points"] = int(fallback.sum())
-    roots_row = np.asarray(tree.roots, np.int32)
     # initial cuts at the representatives
     acc: dict = {}
     if clustering.num_clusters:
@@ -1805,22 +1842,12 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
             start_cuts, start_of = cuts, clustering.cluster
             if local_w and len(sub):
                 tc = time.perf_counter()
-                fb = fallback[sub]
-                reg = sub[~fb]
-                rows = np.zeros((0, 1), np.int32)
+                rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, sub,
+                                             samples, sample_cut, nloc, q, budget=b, cache=loo)
+                k_sum[0] += float(kp.sum())
+                k_sum[1] += len(kp)
                 start_of = np.zeros(n, np.int64)
-                if len(reg):
-                    rows, grp, kp = _local_meets(tree, points.position, clustering.cluster, reg,
-                                                 samples, sample_cut, nloc, q, budget=b, cache=loo)
-                    k_sum[0] += float(kp.sum())
-                    k_sum[1] += len(kp)
-                    start_of[reg] = grp
-                if fb.any():  # the fallback's start: the roots, one more row
-                    wd = max(rows.shape[1], len(roots_row))
-                    rows = np.pad(rows, ((0, 0), (0, wd - rows.shape[1])), constant_values=-1)
-                    rows = np.concatenate([rows, np.pad(roots_row, (0, wd - len(roots_row)),
-                                                        constant_values=-1)[None]])
-                    start_of[sub[fb]] = len(rows) - 1
+                start_of[sub] = grp
                 start_cuts = InitialCuts(rows, (rows >= 0).sum(1).astype(np.int32),
                                          np.zeros(len(rows), np.int32))
                 t_coarsen += time.perf_counter() - tc
@@ -1862,12 +1889,14 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                                          error_ratio, start_cuts, start_of, prune_steps,
                                          copy=return_cut)
                     out["search_steps"][idx] += prune_steps[idx]
+                idx = idx[~fallback[idx]]  # the samples
                 wave_cut = np.full((len(idx), max([c.shape[1] for _, c, _ in parts] + [1])), -1,
                                    np.int32)
-                where = np.empty(len(points), np.int64)
+                where = np.full(len(points), -1, np.int64)
                 where[idx] = np.arange(len(idx))
                 for ids, c, _ in parts:
-                    wave_cut[where[ids], :c.shape[1]] = c
+                    keep = where[ids] >= 0
+                    wave_cut[where[ids[keep]], :c.shape[1]] = c[keep]
                 if nloc and len(samples) == 0:  # the first wave: its cuts as they are
                     sample_cut, samples = wave_cut, idx
                 elif nloc:

@@ -210,8 +210,8 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
 
 def test_small_clusters_fall_back_to_the_roots(small_run):
     """Clusters under `min_cluster` points search no representative and start their points from
-    the roots, in the last wave: their cuts are Lightcuts' exactly, and every cut still meets the
-    criterion."""
+    the roots, in the first wave (beside the samples, never samples themselves): their cuts are
+    Lightcuts' exactly, and every cut still meets the criterion."""
     from jaxcuts._cuts import search
     from jaxcuts._spatial import DEFAULT_MIN_CLUSTER, spatial_search
 
@@ -227,7 +227,7 @@ def test_small_clusters_fall_back_to_the_roots(small_run):
     np.testing.assert_array_equal(init.cut[searched], base.initial.cut[searched, :init.cut.shape[1]])
     fb = ~searched[res.cluster]
     assert res.stats["fallback_points"] == int(fb.sum())
-    assert np.all(res.wave[fb] == res.wave.max()) and np.all(res.start_size[fb] == k)
+    assert np.all(res.wave[fb] == 0) and np.all(res.start_size[fb] == k)
     lc = search(tree, scene.lights, pts.subset(np.nonzero(fb)[0]), scene.material_table, vis, max_cut=200)
     np.testing.assert_array_equal(res.cut_size[fb], lc.cut_size)
     np.testing.assert_array_equal(res.search_steps[fb], lc.search_steps)
