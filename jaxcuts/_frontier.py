@@ -68,33 +68,11 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
             continue
         y = f32(total[0, r]) * l0 + f32(total[1, r]) * l1 + f32(total[2, r]) * l2
         t = error_ratio * y
-        maxb = f32(0.0)
-        for j in range(c):
-            if bound[r, j] > maxb:
-                maxb = bound[r, j]
-        if not maxb > t:
+        lo_r, nsel = _row_selection(bound[r], c, t, split_fraction, max_cut)
+        if nsel < 0:  # nothing over the threshold
             continue
         any_cand[r] = True
-        lo_r = split_fraction * maxb
-        nsel = 0
-        for j in range(c):
-            b = bound[r, j]
-            if b > t and b >= lo_r:
-                nsel += 1
-        budget = max_cut - c
-        if nsel > budget:
-            for frac in _LADDER:
-                if frac <= split_fraction:
-                    continue
-                lo_r = f32(frac) * maxb
-                nsel = 0
-                for j in range(c):
-                    b = bound[r, j]
-                    if b > t and b >= lo_r:
-                        nsel += 1
-                if nsel <= budget:
-                    break
-        take = min(nsel, max(budget, 0))
+        take = min(nsel, max(max_cut - c, 0))
         if c + take > cap:
             over[r] = True
             take = 0
@@ -102,6 +80,51 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
         m += take
         if not point_glossy[pid[r]]:
             m_diffuse += take
+    src, dst, pb, children, parent, vis_keep = _compact(bound, count, pid, point_glossy, node_f,
+                                                        vis_f, left, right, rep, thr, lo, nrow,
+                                                        m, m_diffuse)
+    return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
+
+
+@njit
+def _row_selection(bound_r, c, t, split_fraction, max_cut):
+    """One row's split rule: ``(lo, nsel)``, the bound a slot needs (beside exceeding `t`) and
+    how many slots qualify; ``nsel = -1`` when no bound exceeds `t`. Where the splits would take
+    the cut past `max_cut`, the fraction climbs `_LADDER` (the largest bounds first)."""
+    f32 = np.float32
+    maxb = f32(0.0)
+    for j in range(c):
+        if bound_r[j] > maxb:
+            maxb = bound_r[j]
+    if not maxb > t:
+        return f32(0.0), -1
+    lo_r = split_fraction * maxb
+    nsel = 0
+    for j in range(c):
+        b = bound_r[j]
+        if b > t and b >= lo_r:
+            nsel += 1
+    budget = max_cut - c
+    if nsel > budget:
+        for frac in _LADDER:
+            if frac <= split_fraction:
+                continue
+            lo_r = f32(frac) * maxb
+            nsel = 0
+            for j in range(c):
+                b = bound_r[j]
+                if b > t and b >= lo_r:
+                    nsel += 1
+            if nsel <= budget:
+                break
+    return lo_r, nsel
+
+
+@njit
+def _compact(bound, count, pid, point_glossy, node_f, vis_f, left, right, rep, thr, lo, nrow, m,
+             m_diffuse):
+    """The selected slots as flat pairs, diffuse rows' first (see `select_pass`)."""
+    cap = bound.shape[1]
     src = np.empty(m, np.int64)
     dst = np.empty(m, np.int64)
     pb = np.empty(m, np.int64)
@@ -109,7 +132,7 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
     parent = np.empty(m, np.int32)
     vis_keep = np.empty(m, np.bool_)
     i_diffuse, i_glossy = 0, m_diffuse
-    for r in range(rows):
+    for r in range(bound.shape[0]):
         take = nrow[r]
         if take == 0:
             continue
@@ -140,7 +163,7 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
             i_glossy = i
         else:
             i_diffuse = i
-    return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
+    return src, dst, pb, children, parent, vis_keep
 
 
 @njit

@@ -284,41 +284,12 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     t_embree = time.perf_counter() - t0
     tracer.reset_stats()
     gb, pts, hit, t_camera = gbuffer(scene, spp=spp, seed=seed)
-    subset = None
-    sel = hit
-    if pixels is not None:
-        subset = _pixel_subset(pixels, h, w)
-        mask = np.zeros(h * w, bool)
-        mask[subset] = True
-        sel = hit & mask[pts.pixel]
-    idx = np.nonzero(sel)[0]
-    points = pts.subset(idx)
+    subset, points = _shaded_points(pts, hit, pixels, h, w)
     camera_rays = tracer.rays_traced
     tracer.reset_stats()
     out = fn(RenderContext(scene, tracer, points, options, progress))
-    radiance = np.asarray(out.radiance, np.float32)
-    if radiance.shape != (len(points), 3):
-        raise RuntimeError(f"method {method!r} returned radiance of shape {radiance.shape}")
     t_image = time.perf_counter()
-    # Box filter: average the samples of each pixel (misses count as black).
-    image = (_pixel_sums(points.pixel, radiance, h * w) / spp).astype(np.float32).reshape(h, w, 3)
-    maps = {}
-    stats: dict = {}
-    npix_points = max(len(points), 1)
-    cnt = np.maximum(np.bincount(points.pixel, minlength=h * w), 1).astype(np.float64)
-    for key, val in out.per_point.items():
-        val = np.asarray(val)
-        if key in out.labels:  # an id: the pixel shows its first sample's, -1 where nothing was shaded
-            lab = np.full(h * w, -1, np.int64)
-            lab[points.pixel[::-1]] = val[::-1]
-            maps[key] = lab.reshape(h, w)
-            continue
-        per = _pixel_sums(points.pixel, val, h * w)
-        per /= cnt.reshape((-1,) + (1,) * (val.ndim - 1))
-        maps[key] = per.astype(np.float32).reshape((h, w) + val.shape[1:])
-        if val.ndim == 1:
-            stats[f"{key}_mean"] = float(val.sum() / npix_points)
-    stats.update(out.stats)
+    image, maps, stats = _assemble(out, points, method, h, w, spp)
     stats["time_image_s"] = time.perf_counter() - t_image
     stats.setdefault("shadow_rays", int(tracer.rays_traced))
     stats.update(
@@ -347,3 +318,44 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
             stats.setdefault(f"param_{k}", v)
     return RenderResult(image=image, gbuffer=gb, stats=stats, maps=maps, method=method,
                         options=result_options, pixels=subset, cuts=out.cuts)
+
+
+def _shaded_points(pts: ShadingPoints, hit: np.ndarray, pixels, h: int, w: int):
+    """The hit points to shade, in scan order, restricted to `pixels` when given; returns
+    ``(subset, points)`` with `subset` the flat pixel indices (None: the whole image)."""
+    subset = None
+    sel = hit
+    if pixels is not None:
+        subset = _pixel_subset(pixels, h, w)
+        mask = np.zeros(h * w, bool)
+        mask[subset] = True
+        sel = hit & mask[pts.pixel]
+    return subset, pts.subset(np.nonzero(sel)[0])
+
+
+def _assemble(out: MethodOutput, points: ShadingPoints, method: str, h: int, w: int, spp: int):
+    """The method's per-point output as an image (box filter over each pixel's samples, misses
+    black), per-pixel maps (means; ids of `out.labels` from the pixel's first sample, -1 where
+    nothing was shaded) and the stats (the method's, plus ``<key>_mean`` per point)."""
+    radiance = np.asarray(out.radiance, np.float32)
+    if radiance.shape != (len(points), 3):
+        raise RuntimeError(f"method {method!r} returned radiance of shape {radiance.shape}")
+    image = (_pixel_sums(points.pixel, radiance, h * w) / spp).astype(np.float32).reshape(h, w, 3)
+    maps = {}
+    stats: dict = {}
+    npix_points = max(len(points), 1)
+    cnt = np.maximum(np.bincount(points.pixel, minlength=h * w), 1).astype(np.float64)
+    for key, val in out.per_point.items():
+        val = np.asarray(val)
+        if key in out.labels:
+            lab = np.full(h * w, -1, np.int64)
+            lab[points.pixel[::-1]] = val[::-1]
+            maps[key] = lab.reshape(h, w)
+            continue
+        per = _pixel_sums(points.pixel, val, h * w)
+        per /= cnt.reshape((-1,) + (1,) * (val.ndim - 1))
+        maps[key] = per.astype(np.float32).reshape((h, w) + val.shape[1:])
+        if val.ndim == 1:
+            stats[f"{key}_mean"] = float(val.sum() / npix_points)
+    stats.update(out.stats)
+    return image, maps, stats
