@@ -58,7 +58,7 @@ their representatives) and assembled into ``(n, max cut)`` arrays at the end (`C
 `CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits of nodes still in
 their initial-frontier slot (`CutResult.unsplit`).
 
-**The reference** (`heap_cut`) is Walter's sequential max-heap algorithm, one point at a time,
+**The reference** (`heap_cut`, in `jaxcuts._heap`) is Walter's sequential max-heap algorithm, one point at a time,
 with the same bound and estimate functions (called on single nodes), for tests.
 
 `render_lightcuts` is the method ``"lightcuts"`` of `jaxcuts.render`.
@@ -67,8 +67,6 @@ with the same bound and estimate functions (called on single nodes), for tests.
 from __future__ import annotations
 
 import dataclasses
-import functools
-import heapq
 import threading
 import time
 from typing import Callable, NamedTuple
@@ -77,11 +75,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
 from ._frontier import apply_pass, initial_pairs, scatter_initial, select_pass
-from ._lights import DIRECTIONAL, ORIENTED
+from ._heap import heap_cut  # noqa: F401  (re-exported: the reference lives beside the search)
+from ._kernels import (  # noqa: F401  (TreeArrays, evaluate_nodes, ...: re-exported)
+    Pool, TreeArrays, _admit, _apply, _bucket16, _empty_pool, _estimate_components,
+    _evaluate_frontier, _pack_points, _pow2, _pow2_floor, evaluate_nodes, tree_arrays)
+from ._lights import ORIENTED
 from ._options import Options, check_bool, check_float
-from ._radiometry import contribution
 
 POOL_SLOTS = 1 << 20
 CHUNK_SLOTS = 1 << 22
@@ -108,320 +108,6 @@ class LightcutsOptions(Options):
         check_float("split_fraction", self.split_fraction, 0.0, 1.0)
         check_bool("keep_cuts", self.keep_cuts)
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-# --------------------------------------------------------------------------------------------
-# Static-shape helpers
-# --------------------------------------------------------------------------------------------
-
-def _pow2(n: int, lo: int = 1) -> int:
-    return max(lo, 1 << max(0, int(n) - 1).bit_length())
-
-
-def _bucket16(n: int, lo: int, hi: int) -> int:
-    """Smallest ``lo * 16^j >= n``, capped at `hi` (few shapes for rarely called kernels)."""
-    b = lo
-    while b < n and b < hi:
-        b *= 16
-    return min(b, hi)
-
-
-def _pow2_floor(n: int) -> int:
-    return 1 << (max(1, int(n)).bit_length() - 1)
-
-
-class TreeArrays(NamedTuple):
-    """The light tree on the JAX side, padded to a power-of-two node count (padding: black leaves).
-
-    `lpos`, `lnormal`: position and normal of each node's representative light. `packed`
-    ``(M, 24)`` float32 holds, per node, everything a bound and an estimate read (columns
-    `PACK_*`); `cols` is its transpose ``(24, M)``, one contiguous array per column, which the
-    search kernels gather from: a gather per column gives XLA:CPU 1-D operands, on which it
-    vectorizes the bound (a row gather is one load per node, but the columns of the gathered rows are
-    strided and the fused bound then runs scalar code: 2-3x slower, measured on the temple).
-    """
-
-    kind: jnp.ndarray
-    bbox_min: jnp.ndarray
-    bbox_max: jnp.ndarray
-    cone_axis: jnp.ndarray
-    cone_cos: jnp.ndarray
-    intensity: jnp.ndarray
-    rep: jnp.ndarray
-    left: jnp.ndarray
-    right: jnp.ndarray
-    lpos: jnp.ndarray
-    lnormal: jnp.ndarray
-    packed: jnp.ndarray
-    cols: jnp.ndarray
-
-
-# Columns of `TreeArrays.packed`.
-PACK_BMIN, PACK_BMAX, PACK_AXIS, PACK_COS, PACK_I, PACK_LPOS, PACK_LNRM, PACK_KIND, PACK_LEAF = (
-    0, 3, 6, 9, 10, 13, 16, 19, 20)
-PACK_WIDTH = 24
-
-
-def tree_arrays(tree, lights) -> TreeArrays:
-    """`TreeArrays` of a `LightTree` and its `Lights` (cached on the tree object)."""
-    cached = getattr(tree, "_jax_arrays", None)
-    if cached is not None and cached[0] is lights:
-        return cached[1]
-    m = int(tree.kind.shape[0])
-    size = _pow2(m, 256)
-
-    def pad(a, value=0, dtype=None):
-        a = np.asarray(a, dtype)
-        out = np.full((size,) + a.shape[1:], value, a.dtype)
-        out[:m] = a
-        return out
-
-    rep = np.asarray(tree.rep, np.int32)
-    cols = dict(
-        kind=pad(tree.kind, 0, np.int32), bbox_min=pad(tree.bbox_min, 0, np.float32),
-        bbox_max=pad(tree.bbox_max, 0, np.float32), cone_axis=pad(tree.cone_axis, 0, np.float32),
-        cone_cos=pad(tree.cone_cos, 1, np.float32), intensity=pad(tree.intensity, 0, np.float32),
-        rep=pad(rep, 0, np.int32), left=pad(tree.left, -1, np.int32),
-        right=pad(tree.right, -1, np.int32),
-        lpos=pad(np.asarray(lights.position, np.float32)[rep]),
-        lnormal=pad(np.asarray(lights.normal, np.float32)[rep]))
-    packed = np.zeros((size, PACK_WIDTH), np.float32)
-    for col, key in ((PACK_BMIN, "bbox_min"), (PACK_BMAX, "bbox_max"), (PACK_AXIS, "cone_axis"),
-                     (PACK_I, "intensity"), (PACK_LPOS, "lpos"), (PACK_LNRM, "lnormal")):
-        packed[:, col:col + 3] = cols[key]
-    packed[:, PACK_COS] = cols["cone_cos"]
-    packed[:, PACK_KIND] = cols["kind"]
-    packed[:, PACK_LEAF] = cols["left"] < 0
-    arrays = TreeArrays(**{k: jnp.asarray(v) for k, v in cols.items()}, packed=jnp.asarray(packed),
-                        cols=jnp.asarray(np.ascontiguousarray(packed.T)))
-    try:
-        object.__setattr__(tree, "_jax_arrays", (lights, arrays))
-    except (AttributeError, TypeError):  # pragma: no cover - a tree type without a __dict__
-        pass
-    return arrays
-
-
-def evaluate_nodes(tree: TreeArrays, node, pt: PointData, visible, bound_fn=None):
-    """Error bound (luminance) and estimate (RGB) of nodes at points (JAX, broadcasting).
-
-    The estimate is `jaxcuts._radiometry.contribution` of the node's representative with the
-    node's summed intensity ``I_C`` and visibility `visible`; the bound is ``bound_fn(pt, node)``
-    (default `jaxcuts._bounds.node_error_bound`), 0 at the leaves and for `node < 0` (empty).
-    """
-    bound_fn = node_error_bound if bound_fn is None else bound_fn
-    row = tree.packed[jnp.maximum(node, 0)]
-
-    def col(c, k=3):
-        return row[..., c:c + k] if k > 1 else row[..., c]
-
-    kind = col(PACK_KIND, 1).astype(jnp.int32)
-    nd = NodeData(kind, col(PACK_BMIN), col(PACK_BMAX), col(PACK_AXIS), col(PACK_COS, 1),
-                  col(PACK_I))
-    empty = node < 0
-    bound = bound_fn(pt, nd)
-    bound = jnp.where(empty | (col(PACK_LEAF, 1) > 0), 0.0, bound)
-    est = contribution(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, kind, col(PACK_LPOS),
-                       col(PACK_LNRM), nd.intensity, jnp.asarray(visible, jnp.float32))
-    est = jnp.where(empty[..., None], 0.0, est)
-    return bound, est
-
-
-def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, intensity,
-                         visible, *, glossy: bool = True):
-    """`jaxcuts._radiometry.contribution` written on component tuples (same operations, same
-    order), for the flat kernels of the search; returns the three channels.
-
-    ``glossy=False`` (every material has zero specular) drops the lobe, which is then exactly 0.
-    Tests check that it agrees with `contribution` to float32 rounding.
-    """
-    def dot(a, b):
-        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-    to = tuple(lpos[k] - x[k] for k in range(3))
-    d2 = dot(to, to)
-    inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(_fmax(d2, 1e-30)), 0.0)
-    directional = kind == DIRECTIONAL
-    wi = tuple(jnp.where(directional, lnormal[k], to[k] * inv_d) for k in range(3))
-    inv_d2 = jnp.where(d2 > 0, 1.0 / _fmax(d2, 1e-30), 0.0)
-    emit = jnp.where(kind == ORIENTED, _fmax(-dot(lnormal, wi), 0.0), 1.0)
-    g = jnp.where(directional, 1.0, emit * inv_d2)
-    cos = _fmax(dot(n, wi), 0.0)
-    factor = cos * g * visible
-    if glossy:
-        h = tuple(wi[k] + wo[k] for k in range(3))
-        hn = _fmax(jnp.sqrt(dot(h, h)), 1e-20)
-        h = tuple(h[k] / hn for k in range(3))
-        cos_h = _fmax(dot(n, h), 0.0)
-        lobe = jnp.where(cos_h > 0, jnp.exp(exponent * jnp.log(_fmax(cos_h, 1e-30))),
-                         jnp.where(exponent == 0, 1.0, 0.0))
-        lobe = (exponent + 8.0) / (8.0 * jnp.pi) * lobe
-        # materialise the shared terms once: the three channels would each recompute them
-        factor, lobe = jax.lax.optimization_barrier((factor, lobe))
-        return tuple((albedo[k] / jnp.pi + specular[k] * lobe) * factor * intensity[k]
-                     for k in range(3))
-    factor = jax.lax.optimization_barrier(factor)
-    return tuple((albedo[k] / jnp.pi) * factor * intensity[k] for k in range(3))
-
-
-def _gather_columns(table, index, which):
-    """``table[c][index]`` for each column `c` in `which` (a dict name -> column), as 1-D gathers
-    of contiguous columns, kept apart from their consumers (`optimization_barrier`) so that the
-    fused arithmetic reads contiguous operands and is vectorized by XLA:CPU."""
-    return {k: table[c][index] for k, c in which.items()}
-
-
-def _tree_columns(tree: TreeArrays, node, oriented: bool, custom: bool):
-    """The tree columns a bound and an estimate read at `node` (any shape; -1 reads node 0)."""
-    nd = jnp.maximum(node, 0)
-    which = {f"{name}{k}": c + k for name, c in (("bmin", PACK_BMIN), ("bmax", PACK_BMAX),
-                                                   ("i", PACK_I), ("lpos", PACK_LPOS),
-                                                   ("lnrm", PACK_LNRM)) for k in range(3)}
-    which.update(kind=PACK_KIND, leaf=PACK_LEAF)
-    if oriented or custom:
-        which.update({f"axis{k}": PACK_AXIS + k for k in range(3)}, cos=PACK_COS)
-    return _gather_columns(tree.cols, nd, which)
-
-
-def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glossy: bool,
-                   oriented: bool, return_columns: bool = False):
-    """`evaluate_nodes` on columns: `node` int (any shape S), `pcols` the 16 point columns of
-    `_pack_points` (a tuple of arrays broadcasting to S), `extra` ``S + (...)`` (only for a custom
-    `bound_fn`), `visible` (S,). The default bound and the estimate run on 1-D components (see
-    `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the usual `PointData` /
-    `NodeData` arrays.
-
-    **Returns:** bound ``S``, estimate: a tuple of three ``S`` arrays (R, G, B); with
-    `return_columns`, also the dict of the tree columns gathered at `node`.
-    """
-    cols = _tree_columns(tree, node, oriented, bound_fn is not None)
-    cols, pcols = jax.lax.optimization_barrier((cols, tuple(pcols)))
-    vec = lambda name: (cols[name + "0"], cols[name + "1"], cols[name + "2"])  # noqa: E731
-    pvec = lambda c: (pcols[c], pcols[c + 1], pcols[c + 2])  # noqa: E731
-    kind = cols["kind"].astype(jnp.int32)
-    x, n, wo, albedo, specular, exponent = (pvec(0), pvec(3), pvec(6), pvec(9), pvec(12),
-                                            pcols[15])
-    if bound_fn is None:
-        axis = vec("axis") if oriented else (0.0, 0.0, 1.0)
-        bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
-                                       vec("bmax"), axis, cols.get("cos", 1.0), vec("i"),
-                                       glossy=glossy, oriented=oriented)
-    else:
-        shape = jnp.shape(node)
-        stack = lambda v: jnp.broadcast_to(jnp.stack(jnp.broadcast_arrays(*v), -1), shape + (3,))  # noqa: E731
-        pt = PointData(stack(x), stack(n), stack(wo), stack(albedo), stack(specular),
-                       jnp.broadcast_to(exponent, shape), extra)
-        nd = NodeData(kind, stack(vec("bmin")), stack(vec("bmax")), stack(vec("axis")), cols["cos"],
-                      stack(vec("i")))
-        bound = bound_fn(pt, nd)
-    empty = node < 0
-    bound = jnp.where(empty | (cols["leaf"] > 0), 0.0, bound)
-    est = _estimate_components(x, n, wo, albedo, specular, exponent, kind, vec("lpos"),
-                               vec("lnrm"), vec("i"), jnp.asarray(visible, jnp.float32),
-                               glossy=glossy)
-    est = tuple(jnp.where(empty, 0.0, c) for c in est)
-    return (bound, est, cols) if return_columns else (bound, est)
-
-
-# --------------------------------------------------------------------------------------------
-# The pool (device side) and its jitted passes
-# --------------------------------------------------------------------------------------------
-
-class Pool(NamedTuple):
-    """Device state of the pools: per-row point attributes, written once per admitted point.
-
-    The frontiers themselves (node ids, bounds, estimates, visibilities, running totals, counters)
-    live on the host (`_Rows`), which selects and compacts the splits (`jaxcuts._frontier`); each
-    pass gets the children's bounds, estimates and shadow rays back from `_apply`.
-    """
-
-    point: jnp.ndarray  # (16, ROWS) float32 columns: x, n, wo, albedo, specular, exponent
-    extra: jnp.ndarray  # (ROWS, ...) caller's per-point data for `bound_fn`
-
-
-def _pack_points(x, n, wo, albedo, specular, exponent):
-    """Point attributes as rows of 16 floats: x, n, wo, albedo, specular, exponent."""
-    return np.concatenate([x, n, wo, albedo, specular, np.asarray(exponent)[:, None]],
-                          axis=1).astype(np.float32)
-
-
-def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
-    return Pool(point=jnp.zeros((16, rows), jnp.float32),
-                extra=jnp.zeros((rows,) + tuple(extra_shape), extra_dtype))
-
-
-def _shadow_rays(x, n, kind, lpos, lnormal, eps):
-    """`jaxcuts._embree.Tracer.shadow_rays` on component tuples (same operations): origin
-    ``x + eps n``, unit direction to the light, length ``|p - origin| - eps`` (directional lights:
-    their direction and an infinite length). **Returns:** origin, direction ``(K, 3)``, tmax ``(K,)``."""
-    origin = tuple(n[k] * eps + x[k] for k in range(3))
-    to = tuple(lpos[k] - origin[k] for k in range(3))
-    dist = jnp.sqrt(to[0] * to[0] + to[1] * to[1] + to[2] * to[2])
-    inv = 1.0 / jnp.maximum(dist, 1e-30)
-    directional = kind == DIRECTIONAL
-    direction = tuple(jnp.where(directional, lnormal[k], to[k] * inv) for k in range(3))
-    tmax = jnp.where(directional, jnp.inf, dist - eps)
-    return jnp.stack(origin, -1), jnp.stack(direction, -1), tmax
-
-
-def _point_columns(points, row):
-    """The 16 point columns (`_pack_points` order) of rows `row` of the ``(16, P)`` table."""
-    return tuple(_gather_columns(points, row, dict(enumerate(range(16)))).values())
-
-
-def _rays_to_representatives(pcols, cols, eps):
-    """`_shadow_rays` from the points of `pcols` to the representatives of the nodes whose tree
-    columns are `cols` (as `_tree_columns` gathers them)."""
-    vec = lambda name: tuple(cols[f"{name}{k}"] for k in range(3))  # noqa: E731
-    return _shadow_rays(pcols[0:3], pcols[3:6], cols["kind"].astype(jnp.int32), vec("lpos"),
-                        vec("lnrm"), eps)
-
-
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
-def _apply(pool: Pool, tree: TreeArrays, row, children, eps, *, bound_fn, glossy: bool,
-           oriented: bool, rays: bool):
-    """One pass, part 2: bounds ``(2, size)`` and estimates as visible (three ``(2, size)``
-    channels; the host zeroes the blocked ones) of the children ``(2, size)`` of the splits at
-    pool rows `row` ``(size,)``. Each split's point columns are gathered once and shared by its
-    two children.
-
-    With `rays`, also the shadow rays (`_shadow_rays`, offset `eps`) from each point to the
-    representative of its second child (``children[1]``: the child whose representative is new),
-    so that the host hands them to Embree as they are.
-    """
-    pcols = _point_columns(pool.point, row)
-    extra = None
-    if bound_fn is not None:
-        extra = pool.extra[row]
-        extra = jnp.broadcast_to(extra[None], (2,) + extra.shape)
-    # the channels stay separate outputs: a stacked (3, ...) output is not vectorized by XLA:CPU
-    bnd, est, cols = _evaluate_flat(tree, children, tuple(c[None, :] for c in pcols), extra, 1.0,
-                                    bound_fn, glossy, oriented, return_columns=True)
-    if not rays:
-        return bnd, est, None
-    return bnd, est, _rays_to_representatives(pcols, {k: v[1] for k, v in cols.items()}, eps)
-
-
-@functools.partial(jax.jit, donate_argnums=(0,))
-def _admit(pool: Pool, row, point, extra):
-    """Write the attributes of admitted points (rows of 16) into pool rows `row` (out of range:
-    padding)."""
-    d = dict(mode="drop")
-    return Pool(point=pool.point.at[:, row].set(point.T, **d), extra=pool.extra.at[row].set(extra, **d))
-
-
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
-def _evaluate_frontier(tree: TreeArrays, node, points, extra, eps, *, bound_fn, glossy: bool,
-                       oriented: bool, rays: bool):
-    """The initial frontiers' kernel: bounds ``(K,)``, estimates as visible (three ``(K,)``
-    channels) and, with `rays`, the shadow rays (`_shadow_rays`) of flat (point, node) pairs:
-    `node` ``(K,)``, the pairs' point columns `points` ``(16, K)`` (`_pack_points`, transposed)
-    and their `extra` ``(K, ...)`` (None without a `bound_fn`)."""
-    pcols = tuple(points[i] for i in range(16))
-    bnd, est, cols = _evaluate_flat(tree, node, pcols, extra, 1.0, bound_fn, glossy, oriented,
-                                    return_columns=True)
-    if not rays:
-        return bnd, est, None
-    return bnd, est, _rays_to_representatives(pcols, cols, eps)
 
 
 # --------------------------------------------------------------------------------------------
@@ -945,20 +631,9 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     t_start = time.perf_counter()
     clock = _Clock()
     tarr = tree_arrays(tree, lights)
-    pos = np.asarray(points.position, np.float32)
-    nrm = np.asarray(points.normal, np.float32)
-    wo = np.asarray(points.wo, np.float32)
-    mat = np.maximum(np.asarray(points.material), 0)
-    pts = (pos, nrm, wo, np.asarray(materials.albedo, np.float32)[mat],
-           np.asarray(materials.specular, np.float32)[mat],
-           np.asarray(materials.exponent, np.float32)[mat])
-    npts = len(pos)
-    if point_extra is None:
-        extra = np.zeros((npts, 1), np.float32)
-    else:
-        extra = np.asarray(point_extra)
-        if extra.shape[0] != npts:
-            raise ValueError(f"point_extra: expected {npts} rows, got {extra.shape[0]}")
+    pts = _point_attributes(points, materials)
+    npts = len(pts[0])
+    extra = _point_extra(point_extra, npts)
     if initial_frontier is None:
         roots = np.asarray(tree.roots, np.int32)
         frontier_all = None
@@ -976,70 +651,15 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
         bar = tqdm(total=npts, desc="lightcuts", unit="pt", leave=False)
     s = _Search(tree, tarr, materials, pts, extra, visibility_fn, clock, error_ratio, max_cut,
                 split_fraction, bound_fn, use_visibility, return_cut, bar)
-    rep = s.rep
     if count_unsplit:
         s.unsplit = np.zeros(npts, np.int32)
     chunk = max(1024, CHUNK_SLOTS // kpad)
     for c0 in range(0, npts, chunk):
         c1 = min(npts, c0 + chunk)
-        pid = np.arange(c0, c1)
-        nc = len(pid)
-        # ---- the initial frontier, evaluated at every point ------------------------------
-        # filled slots first (the search keeps frontiers dense), and the flat pairs of filled
-        # slots, diffuse points' first: contiguous runs for the two kernels
-        raw = np.broadcast_to(roots[None, :], (nc, k0)) if frontier_all is None \
+        raw = np.broadcast_to(roots[None, :], (c1 - c0, k0)) if frontier_all is None \
             else frontier_all[c0:c1]
-        fr, cnt0, pi, flat, node0, n_diffuse = initial_pairs(
-            np.ascontiguousarray(raw, np.int32), _scratch("fr", (nc, kpad), np.int32),
-            s.point_glossy[c0:c1])
-        if np.any(cnt0 == 0):
-            raise ValueError("initial_frontier: a point has an empty frontier")
-        rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
-        if s.unsplit is not None:
-            s.unsplit[c0:c1] = cnt0
-            s.initial, s.chunk0 = fr, c0
-        # only the slots holding a node are evaluated (flat pairs, as in the passes), as visible;
-        # the kernels also build the shadow rays, and blocked estimates are zeroed afterwards
-        b0 = _scratch("bound", (nc, kpad), np.float32, 0)
-        e0 = _scratch("est", (3, nc, kpad), np.float32, 0)
-        npair = len(flat)
-        bp = _scratch("pair_bound", npair, np.float32)  # per pair, in the kernels' order
-        ep = _scratch("pair_est", (3, npair), np.float32)
-        rays = s.tracer is not None
-        if rays:
-            r_org = _scratch("ray_org", (npair, 3), np.float32)
-            r_dir = _scratch("ray_dir", (npair, 3), np.float32)
-            r_len = _scratch("ray_len", npair, np.float32)
-        for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
-            for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL, small_only=bound_fn is not None):
-                a, e, k = a + lo, e + lo, e - a
-                # the pairs' own point columns (gathered here): the kernel's shapes are the pair
-                # chunk's alone, not the chunk of points' (one compilation per point count was
-                # most of a cold spatial render's compile time)
-                rows = pi[a:e] + c0
-                bb, ee, ray = clock.jax(
-                    _evaluate_frontier, tarr, _pad_rows(node0[a:e], size, -1),
-                    _pad_rows(s.point[rows], size).T, _pad_rows(extra[rows], size)
-                    if bound_fn is not None else None, s.ray_eps,
-                    bound_fn=bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
-                bp[a:e] = np.asarray(bb)[:k]
-                for c in range(3):
-                    ep[c, a:e] = np.asarray(ee[c])[:k]
-                if rays:
-                    r_org[a:e] = np.asarray(ray[0])[:k]
-                    r_dir[a:e] = np.asarray(ray[1])[:k]
-                    r_len[a:e] = np.asarray(ray[2])[:k]
-        v0 = _scratch("vis", fr.shape, np.bool_, False)
-        if not use_visibility:
-            vis = np.ones(npair, bool)
-        elif rays:
-            vis = s.unoccluded(r_org, r_dir, r_len)
-        else:
-            vis = np.asarray(s.visible(pid[pi], rep[node0]), bool)
-        scatter_initial(b0.reshape(-1), e0.reshape(3, -1), v0.reshape(-1), flat, bp, ep, vis)
-        q = [_Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)]
-        # ---- the capacity levels ---------------------------------------------------------
-        for li, cap in enumerate(caps):
+        q = [_initial_batch(s, raw, c0, kpad)]
+        for li, cap in enumerate(caps):  # the capacity levels
             if not q:
                 break
             q = _level(s, q, cap, li == len(caps) - 1)
@@ -1047,21 +667,7 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
-    cut = cut_visible = cut_bound = None
-    if return_cut:
-        width = int(s.cut_size.max()) if npts else 0
-        cut = np.full((npts, max(width, 1)), -1, np.int32)
-        if s.return_visible:
-            cut_visible = np.zeros((npts, max(width, 1)), bool)
-        if s.return_bound:
-            cut_bound = np.zeros((npts, max(width, 1)), np.float32)
-        for p, nodes, vis, bnd in s.cut_parts:
-            cut[p, :nodes.shape[1]] = nodes
-            if vis is not None:
-                cut_visible[p, :vis.shape[1]] = vis
-            if bnd is not None:
-                cut_bound[p, :bnd.shape[1]] = bnd
-        s.cut_parts.clear()
+    cut, cut_visible, cut_bound = _assemble_cuts(s, npts) if return_cut else (None, None, None)
     clock.t["shading"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start
     t = clock.t
@@ -1074,111 +680,100 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                      cut_visible=cut_visible, unsplit=s.unsplit, cut_bound=cut_bound)
 
 
-# --------------------------------------------------------------------------------------------
-# The max-heap reference (Walter et al. 2005), one point at a time
-# --------------------------------------------------------------------------------------------
-
-@functools.partial(jax.jit, static_argnames=("bound_fn",))
-def _evaluate_single(tree: TreeArrays, node, pt: PointData, vis, *, bound_fn=None):
-    return evaluate_nodes(tree, node, PointData(*(a[None] for a in pt)), vis, bound_fn)
-
-
-def _material_params(material, materials=None):
-    """(albedo, specular, exponent) float32 from a material object, a triple, or an id + table."""
-    if hasattr(material, "albedo"):
-        alb = np.asarray(material.albedo, np.float32)
-        spec = np.asarray(getattr(material, "specular", (0.0, 0.0, 0.0)), np.float32)
-        expo = np.float32(getattr(material, "exponent", 0.0))
-        return alb, spec, expo
-    if np.ndim(material) == 0:
-        i = max(int(material), 0)
-        return (np.asarray(materials.albedo[i], np.float32), np.asarray(materials.specular[i], np.float32),
-                np.float32(materials.exponent[i]))
-    alb, spec, expo = material
-    return np.asarray(alb, np.float32), np.asarray(spec, np.float32), np.float32(expo)
+def _point_attributes(points, materials) -> tuple:
+    """Position, normal, wo and the material's albedo, specular, exponent per point (float32)."""
+    mat = np.maximum(np.asarray(points.material), 0)
+    return (np.asarray(points.position, np.float32), np.asarray(points.normal, np.float32),
+            np.asarray(points.wo, np.float32), np.asarray(materials.albedo, np.float32)[mat],
+            np.asarray(materials.specular, np.float32)[mat],
+            np.asarray(materials.exponent, np.float32)[mat])
 
 
-def heap_cut(tree, lights, x, n, wo, material, visibility_fn: Callable, *, error_ratio: float = 0.02,
-             max_cut: int = 1000, materials=None, initial_cut=None, bound_fn=None,
-             use_visibility: bool = True, point_extra=None) -> dict:
-    """The lightcut of one shading point by Walter's max-heap refinement (Lightcuts §4).
+def _point_extra(point_extra, npts: int) -> np.ndarray:
+    if point_extra is None:
+        return np.zeros((npts, 1), np.float32)
+    extra = np.asarray(point_extra)
+    if extra.shape[0] != npts:
+        raise ValueError(f"point_extra: expected {npts} rows, got {extra.shape[0]}")
+    return extra
 
-    Start from the roots (or `initial_cut`); repeatedly pop the node of largest error bound and
-    replace it by its children, until the largest bound is at most ``error_ratio * Y(estimate)`` or
-    the cut holds `max_cut` nodes. The child holding the parent's representative reuses its
-    visibility; the other traces one shadow ray. Bounds and estimates are those of the vectorized
-    search (`evaluate_nodes`, called on two nodes at a time), so the two differ only in the order of
-    the splits. Plain Python and slow: a reference for tests.
 
-    **Arguments:** `x`, `n`, `wo` (3,); `material`: a `Diffuse`/`BlinnPhong`, an
-    ``(albedo, specular, exponent)`` triple, or a material id with `materials` (a `MaterialTable`);
-    `visibility_fn(x (k,3), n (k,3), light_index (k,)) -> bool (k,)`; `point_extra`: this
-    point's row of the `point_extra` of `search` (its `pt.extra` for `bound_fn`; default a (1,)
-    zero, as `search` gives).
+def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch":
+    """The initial frontiers `raw` of the points ``c0, c0 + 1, ...`` evaluated at their points:
+    the queued batch the first capacity level admits from.
 
-    **Returns:** a dict with `radiance` (3,), `cut` (node ids), `cut_size`, `search_steps`,
-    `shadow_rays`, `error_bound` (sum of the cut's bounds, luminance).
+    Filled slots first (the search keeps frontiers dense), and the flat pairs of filled slots,
+    diffuse points' first: contiguous runs for the two kernels. Only the slots holding a node are
+    evaluated (as visible); the kernels also build the shadow rays, and blocked estimates are
+    zeroed afterwards (`scatter_initial`).
     """
-    tarr = tree_arrays(tree, lights)
-    alb, spec, expo = _material_params(material, materials)
-    pt = PointData(jnp.asarray(x, jnp.float32), jnp.asarray(n, jnp.float32), jnp.asarray(wo, jnp.float32),
-                   jnp.asarray(alb), jnp.asarray(spec), jnp.float32(expo),
-                   jnp.zeros(1, jnp.float32) if point_extra is None else jnp.asarray(point_extra))
-    xs = np.asarray(x, np.float32)[None]
-    ns = np.asarray(n, np.float32)[None]
-    rep = np.asarray(tree.rep)
-    rays = 0
+    clock, extra, use_visibility = s.clock, s.extra, s.use_visibility
+    nc = len(raw)
+    pid = np.arange(c0, c0 + nc)
+    fr, cnt0, pi, flat, node0, n_diffuse = initial_pairs(
+        np.ascontiguousarray(raw, np.int32), _scratch("fr", (nc, kpad), np.int32),
+        s.point_glossy[c0:c0 + nc])
+    if np.any(cnt0 == 0):
+        raise ValueError("initial_frontier: a point has an empty frontier")
+    rays0 = cnt0.copy() if use_visibility else np.zeros(nc, np.int32)
+    if s.unsplit is not None:
+        s.unsplit[c0:c0 + nc] = cnt0
+        s.initial, s.chunk0 = fr, c0
+    b0 = _scratch("bound", (nc, kpad), np.float32, 0)
+    e0 = _scratch("est", (3, nc, kpad), np.float32, 0)
+    npair = len(flat)
+    bp = _scratch("pair_bound", npair, np.float32)  # per pair, in the kernels' order
+    ep = _scratch("pair_est", (3, npair), np.float32)
+    rays = s.tracer is not None
+    if rays:
+        r_org = _scratch("ray_org", (npair, 3), np.float32)
+        r_dir = _scratch("ray_dir", (npair, 3), np.float32)
+        r_len = _scratch("ray_len", npair, np.float32)
+    for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
+        for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL, small_only=s.bound_fn is not None):
+            a, e, k = a + lo, e + lo, e - a
+            # the pairs' own point columns (gathered here): the kernel's shapes are the pair
+            # chunk's alone, not the chunk of points' (one compilation per point count was
+            # most of a cold spatial render's compile time)
+            rows = pi[a:e] + c0
+            bb, ee, ray = clock.jax(
+                _evaluate_frontier, s.tarr, _pad_rows(node0[a:e], size, -1),
+                _pad_rows(s.point[rows], size).T, _pad_rows(extra[rows], size)
+                if s.bound_fn is not None else None, s.ray_eps,
+                bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
+            bp[a:e] = np.asarray(bb)[:k]
+            for c in range(3):
+                ep[c, a:e] = np.asarray(ee[c])[:k]
+            if rays:
+                r_org[a:e] = np.asarray(ray[0])[:k]
+                r_dir[a:e] = np.asarray(ray[1])[:k]
+                r_len[a:e] = np.asarray(ray[2])[:k]
+    v0 = _scratch("vis", fr.shape, np.bool_, False)
+    if not use_visibility:
+        vis = np.ones(npair, bool)
+    elif rays:
+        vis = s.unoccluded(r_org, r_dir, r_len)
+    else:
+        vis = np.asarray(s.visible(pid[pi], s.rep[node0]), bool)
+    scatter_initial(b0.reshape(-1), e0.reshape(3, -1), v0.reshape(-1), flat, bp, ep, vis)
+    return _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
 
-    def visible(light):
-        nonlocal rays
-        if not use_visibility:
-            return True
-        rays += 1
-        return bool(visibility_fn(xs, ns, np.array([light]))[0])
 
-    def evaluate(nodes, vis):
-        nodes = list(nodes) + [-1] * (2 - len(nodes))
-        vis = list(vis) + [True] * (2 - len(vis))
-        b, e = _evaluate_single(tarr, jnp.asarray(nodes, jnp.int32), pt, jnp.asarray(vis),
-                                bound_fn=bound_fn)
-        return np.asarray(b), np.asarray(e, np.float64)
-
-    start = list(np.asarray(tree.roots if initial_cut is None else initial_cut, np.int64))
-    start = [int(s) for s in start if s >= 0]
-    cut: dict[int, tuple[float, np.ndarray, bool]] = {}
-    heap: list[tuple[float, int]] = []
-    steps = 0
-    for i in range(0, len(start), 2):
-        nodes = start[i:i + 2]
-        vs = [visible(int(rep[c])) for c in nodes]
-        b, e = evaluate(nodes, vs)
-        for j, c in enumerate(nodes):
-            cut[c] = (float(b[j]), e[j], vs[j])
-            heapq.heappush(heap, (-float(b[j]), c))
-        steps += len(nodes)
-    total = np.sum([v[1] for v in cut.values()], axis=0)
-    left, right = np.asarray(tree.left), np.asarray(tree.right)
-    while heap and len(cut) < max_cut:
-        top_bound = -heap[0][0]
-        if not top_bound > error_ratio * float(total @ _LUMA):
-            break
-        _, node = heapq.heappop(heap)
-        _, e_parent, v_parent = cut.pop(node)
-        lc, rc = int(left[node]), int(right[node])
-        if rep[lc] == rep[node]:
-            vs = [v_parent, visible(int(rep[rc]))]
-        else:
-            vs = [visible(int(rep[lc])), v_parent]
-        b, e = evaluate([lc, rc], vs)
-        steps += 2
-        total = total - e_parent + e[0] + e[1]
-        for j, c in enumerate((lc, rc)):
-            cut[c] = (float(b[j]), e[j], vs[j])
-            heapq.heappush(heap, (-float(b[j]), c))
-    radiance = np.sum([v[1] for v in cut.values()], axis=0)
-    return dict(radiance=radiance.astype(np.float32), cut=np.array(sorted(cut), np.int64),
-                cut_size=len(cut), search_steps=steps, shadow_rays=rays,
-                error_bound=float(np.sum([v[0] for v in cut.values()])))
+def _assemble_cuts(s: "_Search", npts: int):
+    """The finished frontiers kept as blocks, as ``(npts, widest cut)`` arrays: node ids (-1
+    padded), and where asked the visibility and the bound of each cut node (else None)."""
+    width = int(s.cut_size.max()) if npts else 0
+    cut = np.full((npts, max(width, 1)), -1, np.int32)
+    cut_visible = np.zeros((npts, max(width, 1)), bool) if s.return_visible else None
+    cut_bound = np.zeros((npts, max(width, 1)), np.float32) if s.return_bound else None
+    for p, nodes, vis, bnd in s.cut_parts:
+        cut[p, :nodes.shape[1]] = nodes
+        if vis is not None:
+            cut_visible[p, :vis.shape[1]] = vis
+        if bnd is not None:
+            cut_bound[p, :bnd.shape[1]] = bnd
+    s.cut_parts.clear()
+    return cut, cut_visible, cut_bound
 
 
 # --------------------------------------------------------------------------------------------
