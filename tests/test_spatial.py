@@ -688,108 +688,12 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
     k_inf = _local_sizes(tree, pos, scl, table, res.cut[samples], 8, np.inf)
     assert np.all(k_inf[many] == LOCAL_CHOICES[0]) and np.all(k_inf[~many] == 8)
     assert np.all(_local_sizes(tree, pos, scl, table, res.cut[samples], 8, -1.0) == 8)
-    # the cache of leave-one-out means serves larger budgets, and a smaller one recomputes
-    cache: dict = {}
-    for b in (0.5, 1.0, 3.0, np.inf, 0.2):
-        np.testing.assert_array_equal(
-            _local_sizes(tree, pos, scl, table, res.cut[samples], 8, b, cache),
-            _local_sizes(tree, pos, scl, table, res.cut[samples], 8, b))
-    assert cache["budget"] == 0.2
     run = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                          grid_res=6, angle_deg=15.0, max_cut=200, local_budget=1.0)
     assert np.all(run.start_size > 0) and np.isfinite(run.radiance).all()
     with pytest.raises(ValueError, match="local_budget"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                        grid_res=6, local_budget=-1.0)
-
-
-def _recorder(over, calls, curve):
-    """A `run` for `_controlled_wave` whose points get the over-split `curve(budget)`."""
-    def run(sub, b, count):
-        assert np.all(np.isnan(over[sub]))  # each point searched once
-        over[sub] = curve(b)
-        calls.append((len(sub), b, count))
-    return run
-
-
-def test_over_split_control_picks_the_budget_on_the_pilots_secant():
-    """`_controlled_wave` on a synthetic response (over-split a function of the budget): every
-    point is searched once; no room under the target leaves the first budget everywhere; with room
-    the rest's budget is where the line through the two pilots reaches what the target leaves,
-    clamped to [b0, 8 b0]; a wave too small for pilots is searched whole."""
-    from jaxcuts._spatial import BUDGET_MAX_FACTOR, PILOT_MIN, _controlled_wave
-
-    n, m = 20000, 16000
-
-    def control(curve, later=m, count=True):
-        over = np.full(later, np.nan)
-        calls, st = [], {}
-        _controlled_wave(_recorder(over, calls, curve), np.arange(later), 1.5, 2.0,
-                         lambda sub: over[sub].mean(), n - later, 1.0, count, st)
-        assert sum(c[0] for c in calls) == later and not np.isnan(over).any()
-        return over, calls, st
-
-    # no room: the first pilot is already over the target
-    over, calls, st = control(lambda b: 2.4, count=False)
-    assert [c[1] for c in calls] == [1.5, 1.5] and calls[0][2] == "paper" and not calls[1][2]
-    assert st["over_split_budget"] == 1.5
-    assert st["pilot_points"] == max(m // 16, PILOT_MIN) and len(st["pilot_over_split"]) == 1
-    # room: over-split 1 + b / 3 (b0 1.5: 1.5, b1 3.0: 2.0); the samples at 1.0
-    over, calls, st = control(lambda b: 1.0 + b / 3.0)
-    p = st["pilot_points"] // 2
-    room = (2.0 * n - (n - m) * 1.0 - p * 1.5 - p * 2.0) / (m - 2 * p)
-    assert [c[1] for c in calls[:2]] == [1.5, 3.0] and all(c[2] is True for c in calls)
-    assert calls[2][1] == pytest.approx(1.5 + (room - 1.5) * 1.5 / 0.5)
-    # a straight response: the image's mean (samples at 1.0) is the target exactly
-    assert ((n - m) * 1.0 + over.sum()) / n == pytest.approx(2.0)
-    # a steep response: the budget between the pilots'; a flat one: clamped at 8 b0
-    for curve, lo, hi in ((lambda b: 1.0 + b / 1.5, 1.5, 3.0),
-                          (lambda b: 1.0 + b / 100.0, BUDGET_MAX_FACTOR * 1.5, BUDGET_MAX_FACTOR * 1.5)):
-        over, calls, st = control(curve)
-        assert lo <= calls[2][1] <= hi
-    # too few later points for two pilots and a rest: no control
-    over, calls, st = control(curve, 4 * PILOT_MIN - 1)
-    assert calls == [(4 * PILOT_MIN - 1, 1.5, True)] and st["pilot_points"] == 0
-
-
-def test_over_split_target_end_to_end(small_run, monkeypatch):
-    """With pilots (a small `PILOT_MIN` for this small image): a target the pilot already passes
-    gives exactly the uncontrolled search; a generous one raises the rest's budget, spends more
-    over-split for fewer steps, and every cut still meets the criterion."""
-    from jaxcuts import _spatial
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, _ = small_run
-    monkeypatch.setattr(_spatial, "PILOT_MIN", 32)
-    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True, min_cluster=0)
-    off = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         over_split_target=0, over_split=True, **kw)
-    tight = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           over_split_target=1e-3, over_split=True, **kw)
-    assert "over_split_budget" not in off.stats and tight.stats["pilot_points"] > 0
-    assert len(tight.stats["pilot_over_split"]) == 1 and tight.stats["over_split_budget"] == 1.5
-    for name in ("radiance", "cut_size", "search_steps", "over_split", "start_size"):
-        np.testing.assert_array_equal(getattr(tight, name), getattr(off, name))
-    loose = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           over_split_target=50.0, over_split=True, **kw)
-    assert len(loose.stats["pilot_over_split"]) == 2 and loose.stats["over_split_budget"] > 1.5
-    later = loose.wave == 1
-    assert loose.start_size[later].mean() > off.start_size[later].mean()  # finer meets
-    assert loose.search_steps[later].mean() < off.search_steps[later].mean()
-    assert loose.over_split[later].mean() >= off.over_split[later].mean()
-    np.testing.assert_array_equal(loose.search_steps[~later], off.search_steps[~later])
-    _assert_cuts_meet_the_criterion(scene, pts, tree, vis, loose)
-    # without the over-split statistic the control counts the samples and pilots it reads
-    # (every COUNT_STRIDE-th): the same decisions as with the statistic
-    quiet = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           over_split_target=50.0, over_split=False, **kw)
-    assert quiet.over_split is None
-    assert quiet.stats["pilot_over_split"] == loose.stats["pilot_over_split"]
-    assert quiet.stats["over_split_budget"] == loose.stats["over_split_budget"]
-    np.testing.assert_array_equal(quiet.search_steps, loose.search_steps)
-    with pytest.raises(ValueError, match="over_split_target"):
-        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                       grid_res=6, over_split_target=-1.0)
 
 
 def test_over_split_counts_equal_a_plain_count(small_run):

@@ -1,0 +1,43 @@
+"""`method="spatial"`: the cut search sped up by clustering shading points in space (docs/design.md §4).
+
+The paper (Wang, Xie and Wang, "Efficient search of lightcuts by spatial clustering", SIGGRAPH Asia
+2011 Sketches; the long version is in ``paper/``, §3.2) observes that nearby shading points with
+similar normals and the same material have similar light cuts. One module per stage:
+
+- `grid`: the uniform cubic grid, the online clustering per cell (vectorized, equal to the
+  sequential one) and the picture of the clusters;
+- `initial`: the initial cut of each cluster at its representative (formula (4), unshadowed
+  threshold), and the padded rows of cuts;
+- `counts`: node bounds at points, the over-split counts;
+- `waves`: the waves of each cluster's points and their searches from start cuts;
+- `meets`: meets of the samples' cuts (per cluster, local, sized by leave-one-out);
+- `prune`: sibling pairs merged back (the samples' needed cuts, ``coarsen="waves"``);
+- `driver`: `spatial_search`, a driver over those stages, and `SpatialResult`;
+- `method`: `SpatialOptions` with the measured defaults, and `render_spatial`.
+
+The cut search itself is the shared vectorized one of `jaxcuts._cuts` (never a fork): the initial
+cuts use its `bound_fn` / `use_visibility` options, the points its `initial_frontier`. Every name
+is re-exported here (`jaxcuts._render.METHODS` names ``jaxcuts._spatial:render_spatial``).
+"""
+
+from .counts import _count_over, _cut_parents, count_over_split, node_bounds_at, over_split_counts
+from .driver import (SearchProblem, SpatialResult, SpatialSettings, Starts, Waves, WaveState,
+                     assign_waves, finish, representative_cuts, resolve_settings, search_wave,
+                     spatial_search, update_cluster_cuts, wave_samples, wave_starts)
+from .grid import (Clustering, Grid, _cluster_colours, _cos_threshold, cluster_image, cluster_map,
+                   cluster_points, cluster_points_sequential, make_grid, normals_match,
+                   write_cluster_png)
+from .initial import (InitialCuts, _no_visibility, _pack_rows, _replace_rows, cell_corner_bound,
+                      initial_cuts)
+from .meets import (BUDGET_MIN_SAMPLES, LOCAL_CHOICES, _group_rows, _local_meets, _local_sizes,
+                    _loo_means, _loo_over_split, _mark_group, _meet_rows, _meets, _nearest_slots,
+                    _push_roots, _refine_after_wave, _sort_prefix, _unique_rows, _walk_arrays,
+                    meet_of_cuts)
+from .method import (COARSEN_MODES, DEFAULT_COARSEN, DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET,
+                     DEFAULT_MIN_CLUSTER, DEFAULT_PRUNE, DEFAULT_QUORUM, DEFAULT_SAMPLE_SHARE,
+                     DEFAULT_THRESHOLD_SCALE, DEFAULT_WAVES, SPATIAL_STAGES, SpatialOptions,
+                     render_spatial)
+from .prune import (_coarsen_after_wave, _merge_pairs, _needed_cuts, _packed_width,
+                    _pair_candidates, _prune_parts, _searched)
+from .waves import (MAIN_GROUP_SHARE, _TIME_KEYS, _add_stats, _merge_call_stats, _parse_waves,
+                    _search_calls, _search_from_cuts, _spread_rank, _width_groups)

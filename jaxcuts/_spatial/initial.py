@@ -1,0 +1,133 @@
+"""The initial cuts at the clusters' representatives: the unshadowed threshold and the corner bound
+of formula (4) (docs/design.md §4, step 3), and the padded rows that hold one cut per cluster."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .grid import Clustering, Grid
+
+
+def cell_corner_bound(pt, nd):
+    """The paper's coarsened bound, formula (4): ``M_upper(x_r) * min_{p in GV} G_upper(p) * I_C``.
+
+    A `bound_fn` of `jaxcuts._cuts.search`: `pt` is the representative (`x_r`, its normal and
+    material: `M_upper` is unchanged, since the points of a cluster share the material and have
+    similar normals) and ``pt.extra`` holds the 8 corners ``(..., 8, 3)`` of its grid cell, at which
+    `G_upper` (the part that depends on the distance and direction to the cluster) is evaluated;
+    the smallest is used. Same zero/infinity conventions as `jaxcuts._bounds.error_bound`: a node
+    whose box contains all 8 corners (point lights) gets an infinite bound and is refined.
+
+    **Returns:** the luminance bound, shaped like the node arrays.
+    """
+    import jax.numpy as jnp
+
+    from .._bounds import SAFETY, G_upper, M_upper
+    from .._radiometry import luminance
+
+    m = M_upper(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, nd.kind, nd.bbox_min,
+                nd.bbox_max)
+    g = G_upper(pt.extra, nd.kind[..., None], nd.bbox_min[..., None, :], nd.bbox_max[..., None, :],
+                nd.cone_axis[..., None, :], nd.cone_cos[..., None])
+    g = jnp.min(g, axis=-1)
+    mi = luminance(m * nd.intensity)
+    finite = jnp.isfinite(g)
+    return jnp.where(mi > 0, jnp.where(finite, mi * jnp.where(finite, g, 0.0) * SAFETY, jnp.inf), 0.0)
+
+
+@dataclasses.dataclass
+class InitialCuts:
+    """One cut per cluster, as rows of node ids packed to the left and padded with -1.
+
+    - `cut` (k, w) int32; `size` (k,) int32 nodes per cut; `steps` (k,) int32 node evaluations of
+      the representative's coarsened search (plus, with progressive coarsening, the parents
+      evaluated to decide merges).
+    """
+
+    cut: np.ndarray
+    size: np.ndarray
+    steps: np.ndarray
+
+
+def _pack_rows(nodes: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Rows of `nodes` keeping the `keep` entries, packed to the left, padded with -1, trimmed to
+    the widest row."""
+    keep = keep & (nodes >= 0)
+    width = max(int(keep.sum(1).max()) if len(nodes) else 0, 1)
+    out = np.full((len(nodes), width), -1, np.int32)
+    r, _ = np.nonzero(keep)
+    pos = np.cumsum(keep, axis=1) - 1
+    out[r, pos[keep]] = nodes[keep]
+    return out
+
+
+def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """A copy of the padded cuts `cut` whose rows `which` are replaced by `rows` (widened as needed)."""
+    out = np.full((len(cut), max(cut.shape[1], rows.shape[1])), -1, np.int32)
+    out[:, :cut.shape[1]] = cut
+    out[which] = -1
+    out[which, :rows.shape[1]] = rows
+    return out
+
+
+def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
+                 error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
+                 threshold_scale: float = 1.0, searched: np.ndarray | None = None,
+                 progress: bool = False):
+    """The initial cut of every cluster, searched at its representative (docs/design.md §4.3).
+
+    The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
+    coarsening measures:
+
+    - *threshold as if everything were visible* (measure 1 in its limit: the paper raises the
+      threshold whenever a later point sees a node the representative does not; we count every node
+      as visible from the start): ``use_visibility=False``, so the estimate -- and the threshold
+      ``error_ratio * Y(estimate)`` -- is unshadowed, and no shadow ray is traced;
+    - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners;
+    - (ours) the threshold multiplied by `threshold_scale` (``error_ratio * threshold_scale``): the
+      two measures above do not cover points of the cluster *brighter* than the representative,
+      whose own threshold is higher (see `spatial_search` for the measurements).
+
+    **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
+    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion;
+    `threshold_scale` (>= 1 makes the cut coarser); `searched` (k,) bool: the clusters whose
+    representative is searched (default: all); the others get the tree's roots as their cut, at
+    no cost (the fallback of small clusters, see `spatial_search`'s `min_cluster`).
+
+    **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
+    """
+    from .._cuts import SPLIT_FRACTION, search
+
+    k = clustering.num_clusters
+    sel = np.arange(k) if searched is None else np.flatnonzero(searched)
+    roots = np.asarray(tree.roots, np.int32)
+    size = np.full(k, len(roots), np.int32)
+    steps = np.zeros(k, np.int32)
+    stats: dict = {}
+    rows = np.zeros((0, 1), np.int32)
+    if len(sel):
+        reps = points.subset(clustering.representative[sel])
+        corners = grid.corners(clustering.cell[sel]).astype(np.float32)
+        res = search(tree, lights, reps, materials, _no_visibility,
+                     error_ratio=error_ratio * float(threshold_scale),
+                     max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
+                     point_extra=corners, return_cut="nodes",
+                     split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
+                     progress=progress)
+        rows = _pack_rows(res.cut, res.cut >= 0)
+        size[sel] = res.cut_size
+        steps[sel] = res.search_steps
+        stats = res.stats
+    if len(sel) == k:
+        return InitialCuts(cut=rows, size=size, steps=steps), stats
+    cut = np.full((k, max(rows.shape[1], len(roots))), -1, np.int32)
+    cut[:, :len(roots)] = roots
+    cut[sel] = -1
+    cut[sel, :rows.shape[1]] = rows
+    return InitialCuts(cut=cut, size=size, steps=steps), stats
+
+
+def _no_visibility(x, n, li):  # pragma: no cover - never called: use_visibility=False
+    raise AssertionError("the initial cuts trace no shadow rays")

@@ -1,0 +1,195 @@
+"""The stages of the spatial method (`jaxcuts._spatial.driver`), each called alone on a tiny
+Cornell box, and their composition against the whole method (docs/design.md §4)."""
+
+import os
+
+import numpy as np
+import pytest
+
+import jaxcuts as jc
+from jaxcuts._spatial import driver as D
+from jaxcuts._spatial import (DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET, DEFAULT_MIN_CLUSTER,
+                              DEFAULT_SAMPLE_SHARE, DEFAULT_THRESHOLD_SCALE, DEFAULT_WAVES,
+                              LOCAL_CHOICES, cluster_points, make_grid)
+
+W, H = 32, 24
+GRID_RES = 3  # big cells for a 32x24 image: clusters both under and over `min_cluster`
+
+
+@pytest.fixture(scope="module")
+def setup(scenes_dir):
+    """The scene, the problem `spatial_search` solves for it, and the clustering."""
+    from jaxcuts._embree import LightVisibility, tracer_for
+    from jaxcuts._render import gbuffer
+    from jaxcuts._tree import tree_for
+
+    scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=W, height=H)
+    _, pts, hit, _ = gbuffer(scene)
+    pts = pts.subset(np.nonzero(hit)[0])
+    tree = tree_for(scene, 0)
+    vis = LightVisibility(tracer_for(scene), scene.lights)
+    pb = D.SearchProblem(tree, scene.lights, pts, scene.material_table, vis, 0.02, 1000,
+                         return_cut=True)
+    grid = make_grid(scene.bbox, GRID_RES)
+    clustering = cluster_points(grid.cell_of(pts.position), pts.normal, pts.material, 10.0)
+    return scene, pb, grid, clustering
+
+
+@pytest.fixture(scope="module")
+def staged(setup):
+    """The driver's loop run by hand, stage by stage, keeping what each stage returned."""
+    scene, pb, grid, clustering = setup
+    s = D.resolve_settings()
+    waves = D.assign_waves(clustering, s)
+    initial, _ = D.representative_cuts(pb, s, grid, clustering, waves.searched)
+    st = D.WaveState.start(initial, len(pb.points))
+    rec = dict(s=s, waves=waves, initial=initial, st=st, starts=[], parts=[], samples=[])
+    last = int(waves.wave.max())
+    for w in range(last + 1):
+        idx = np.nonzero(waves.wave == w)[0]
+        st.used.append(st.cuts)
+        starts = D.wave_starts(pb, s, st, clustering.cluster, idx, w > 0)
+        parts = D.search_wave(pb, s, st, idx, starts, "nodes")
+        rec["starts"].append((idx, starts))
+        rec["parts"].append(parts)
+        if w < last:
+            D.update_cluster_cuts(pb, s, st, clustering.cluster, idx, waves.fallback, parts, starts)
+            rec["samples"].append((st.samples.copy(), st.sample_cut.copy()))
+    rec["result"] = D.finish(pb, s, st, grid, clustering, initial, waves, {})
+    return rec
+
+
+def covers_once(tree, nodes):
+    nodes = [int(c) for c in nodes if c >= 0]
+    count = np.zeros(tree.num_lights, int)
+    for v in nodes:
+        count[tree.lights_of(v)] += 1
+    return bool(np.all(count == 1))
+
+
+def test_resolve_settings_fills_the_defaults_and_names_a_bad_option():
+    s = D.resolve_settings()
+    assert (s.coarsen, s.waves, s.spread, s.local) == ("refine", DEFAULT_WAVES, True, DEFAULT_LOCAL)
+    assert (s.threshold_scale, s.sample_share, s.local_budget, s.min_cluster) == (
+        DEFAULT_THRESHOLD_SCALE, DEFAULT_SAMPLE_SHARE, DEFAULT_LOCAL_BUDGET, DEFAULT_MIN_CLUSTER)
+    assert D.resolve_settings(local_budget=0).local_budget is None  # 0: off
+    none = D.resolve_settings(coarsen="none")
+    assert none.waves is None and not none.spread
+    assert D.resolve_settings(coarsen="waves").waves == (1, 3)
+    for bad in (dict(coarsen="x"), dict(threshold_scale=0.5), dict(local_budget=-1),
+                dict(sample_share=0), dict(local=-1), dict(quorum=0), dict(min_cluster=-1),
+                dict(waves=(0,))):
+        with pytest.raises(ValueError, match=next(iter(bad)).split("_")[0]):
+            D.resolve_settings(**bad)
+
+
+def test_clustering_puts_every_point_in_one_cluster_of_its_cell(setup):
+    _, pb, grid, cl = setup
+    n = len(pb.points)
+    assert cl.cluster.shape == (n,) and cl.size.sum() == n
+    assert np.array_equal(np.bincount(cl.cluster, minlength=cl.num_clusters), cl.size)
+    # a representative is the first point of its cluster in scan order, in its cluster's cell
+    assert np.array_equal(cl.cluster[cl.representative], np.arange(cl.num_clusters))
+    first = np.full(cl.num_clusters, n)
+    np.minimum.at(first, cl.cluster, np.arange(n))
+    assert np.array_equal(first, cl.representative)
+    assert np.array_equal(grid.cell_of(pb.points.position)[cl.representative], cl.cell)
+
+
+def test_assign_waves_sizes_the_samples_and_sends_small_clusters_first(setup):
+    _, _, _, cl = setup
+    s = D.resolve_settings()
+    w = D.assign_waves(cl, s)
+    assert w.wave.shape == cl.cluster.shape and set(np.unique(w.wave)) == {0, 1}
+    assert np.array_equal(w.searched, cl.size >= DEFAULT_MIN_CLUSTER)
+    assert w.fallback.any() and w.searched.any()  # both kinds in this fixture
+    assert np.array_equal(w.fallback, ~w.searched[cl.cluster])
+    assert np.all(w.wave[w.fallback] == 0)
+    first = np.bincount(cl.cluster[w.wave == 0], minlength=cl.num_clusters)
+    want = np.clip(np.ceil(DEFAULT_SAMPLE_SHARE * cl.size), 4, DEFAULT_WAVES[0])
+    want = np.where(w.searched, np.minimum(want, cl.size), cl.size)
+    assert np.array_equal(first, want)
+    assert np.all(w.wave[cl.representative] == 0)  # spread: the representative first
+    # without refinement nothing is sampled: a single wave
+    assert np.all(D.assign_waves(cl, D.resolve_settings(coarsen="none")).wave == 0)
+
+
+def test_representative_cuts_cover_every_light_once(setup, staged):
+    _, pb, _, cl = setup
+    init, waves = staged["initial"], staged["waves"]
+    assert init.cut.shape[0] == init.size.shape[0] == cl.num_clusters
+    assert np.array_equal((init.cut >= 0).sum(1), init.size)
+    for row in init.cut:
+        assert covers_once(pb.tree, row)
+    roots = np.sort(np.asarray(pb.tree.roots))
+    for k in np.nonzero(~waves.searched)[0]:  # not searched: the roots, for free
+        assert np.array_equal(np.sort(init.cut[k][init.cut[k] >= 0]), roots) and init.steps[k] == 0
+    assert np.all(init.steps[waves.searched] > 0)
+
+
+def test_wave_starts_are_the_clusters_cuts_then_local_meets(setup, staged):
+    _, pb, _, cl = setup
+    (idx0, s0), (idx1, s1) = staged["starts"]
+    assert s0.cuts is staged["initial"] and s0.of is cl.cluster  # the first wave: the cluster's cut
+    assert len(s1.cuts.cut) <= len(idx1) and s1.of[idx1].max() < len(s1.cuts.cut)
+    for row in s1.cuts.cut:  # local meets: valid cuts
+        assert covers_once(pb.tree, row)
+    st = staged["st"]
+    assert min(LOCAL_CHOICES) <= st.local_k_mean <= DEFAULT_LOCAL
+    assert np.array_equal(st.start_size[idx1], s1.cuts.size[s1.of[idx1]])
+
+
+def test_search_wave_gives_every_point_a_full_cut(setup, staged):
+    _, pb, _, _ = setup
+    st = staged["st"]
+    for (idx, _), parts in zip(staged["starts"], staged["parts"]):
+        ids = np.concatenate([p[0] for p in parts])
+        assert np.array_equal(np.sort(ids), idx)  # every point of the wave, once
+        for ids, cut, _ in parts:
+            for i, row in zip(ids[:50], cut[:50]):
+                assert covers_once(pb.tree, row) and (row >= 0).sum() == st.out["cut_size"][i]
+    assert np.all(st.out["cut_size"] > 0) and np.all(st.out["search_steps"] > 0)
+    assert np.isfinite(st.out["radiance"]).all()
+
+
+def test_wave_samples_are_the_first_waves_searched_points(setup, staged):
+    _, pb, _, _ = setup
+    waves, res = staged["waves"], staged["result"]
+    samples, sample_cut = staged["samples"][0]
+    want = np.nonzero((waves.wave == 0) & ~waves.fallback)[0]
+    assert np.array_equal(np.sort(samples), want)  # the fallback's points are no samples
+    np.testing.assert_array_equal(sample_cut[:, :res.cut.shape[1]],
+                                  res.cut[samples][:, :sample_cut.shape[1]])
+    assert np.all(sample_cut[:, res.cut.shape[1]:] < 0)
+
+
+def test_update_cluster_cuts_makes_the_meets_of_the_samples(setup, staged):
+    from jaxcuts._spatial import meet_of_cuts
+
+    _, pb, _, cl = setup
+    st, res = staged["st"], staged["result"]
+    assert len(st.used) == 2 and st.used[0] is staged["initial"]
+    samples, _ = staged["samples"][0]
+    uc, grp = np.unique(cl.cluster[samples], return_inverse=True)
+    meets = meet_of_cuts(pb.tree, res.cut[samples], grp, len(uc))
+    got = st.cuts.cut[uc]
+    np.testing.assert_array_equal(got[:, :meets.shape[1]], meets)
+    for row in st.cuts.cut:
+        assert covers_once(pb.tree, row)
+
+
+def test_the_stages_compose_to_the_whole_method(setup, staged):
+    """The loop by hand is `spatial_search`, bit for bit, and `jc.render` shades the same."""
+    scene, pb, _, _ = setup
+    whole = D.spatial_search(pb.tree, pb.lights, pb.points, pb.materials, pb.visibility_fn,
+                             scene.bbox, grid_res=GRID_RES, return_cut=True)
+    mine = staged["result"]
+    for key in ("radiance", "cut_size", "search_steps", "shadow_rays", "start_size", "wave"):
+        np.testing.assert_array_equal(getattr(mine, key), getattr(whole, key), err_msg=key)
+    np.testing.assert_array_equal(mine.cut, whole.cut)
+    for key in ("clusters", "initial_cut_steps_total", "local_k_mean", "shadow_rays", "passes"):
+        assert mine.stats[key] == whole.stats[key], key
+    r = jc.render(scene, "spatial", grid_res=GRID_RES)
+    assert r.stats["fallback_points"] == whole.stats["fallback_points"]
+    per_pixel = np.asarray(r.maps["cut_size"]).reshape(-1)[np.asarray(pb.points.pixel)]
+    np.testing.assert_array_equal(per_pixel, whole.cut_size)
