@@ -88,13 +88,13 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
     - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners;
     - (ours) the threshold multiplied by `threshold_scale` (``error_ratio * threshold_scale``): the
       two measures above do not cover points of the cluster *brighter* than the representative,
-      whose own threshold is higher (see `spatial_search` for the measurements).
+      whose own threshold is higher (docs/design.md §4 has the measurements).
 
     **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
     `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion;
     `threshold_scale` (>= 1 makes the cut coarser); `searched` (k,) bool: the clusters whose
     representative is searched (default: all); the others get the tree's roots as their cut, at
-    no cost (the fallback of small clusters, see `spatial_search`'s `min_cluster`).
+    no cost (the fallback of small clusters, `SpatialOptions.min_cluster`).
 
     **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
     """
