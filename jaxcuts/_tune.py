@@ -9,10 +9,12 @@ search on the raw cost is meaningless, so `tune` does what a careful experimente
    ``angle_deg`` in ``[2, 40]``, always including the paper's default (40, 10°). The cost of a
    render is a linear model of counts it reports, in microseconds per shading point:
 
-   $$ c = \\frac{w_s\\,S + w_r\\,R + w_k\\,K}{P}, $$
+   $$ c = \\frac{w_s\\,S + w_r\\,R + w_k\\,K + w_n\\,N}{P}, $$
 
    with `S` the search steps (node bound evaluations, the representatives' initial-cut searches
-   included), `R` the shadow rays, `K` the clusters and `P` the shading points. The weights come
+   included), `R` the shadow rays, `K` the clusters, `N` the search passes (the
+   representatives' included: each pass has a fixed cost, which is what small clusters and low
+   resolutions pay) and `P` the shading points. The weights come
    from `calibrate_cost_model` (least squares of measured method time on those counts, warm
    runs); see `COST_MODEL` for the numbers and how they were obtained. Counts are deterministic,
    so the objective is reproducible and does not depend on the load of the machine.
@@ -53,7 +55,8 @@ DEFAULT_PARAMS = (40, 10.0)
 
 @dataclasses.dataclass(frozen=True)
 class CostModel:
-    """Microseconds per search step, per shadow ray and per cluster (see `calibrate_cost_model`).
+    """Microseconds per search step, per shadow ray, per cluster and per search pass (see
+    `calibrate_cost_model`).
 
     `cost(stats)` is the modelled method time per shading point, in microseconds.
     """
@@ -62,27 +65,31 @@ class CostModel:
     ray_us: float
     cluster_us: float
     note: str = ""
+    pass_us: float = 0.0
 
     def cost(self, stats: dict) -> float:
         s, r, k, p = cost_features(stats)
-        return float((self.step_us * s + self.ray_us * r + self.cluster_us * k) / max(p, 1))
+        n = pass_count(stats)
+        return float((self.step_us * s + self.ray_us * r + self.cluster_us * k + self.pass_us * n)
+                     / max(p, 1))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
-#: Calibrated once with ``calibrate_cost_model(load_scene("scenes/cornell.toml"), width=64,
-#: height=48)`` on the development machine (2 cores, JAX on the CPU, Embree 4 through embreex):
-#: 8 settings (lightcuts; spatial at (10, 2), (10, 40), (20, 10), (40, 10), (60, 20), (120, 2),
-#: (120, 40)), each rendered twice, the faster warm time kept; method time = total minus camera
-#: rays, Embree build and compilation. Non-negative least squares gave 3.74 us per search step,
-#: 0.69 us per shadow ray and 0 us per cluster (the representatives' searches are already counted
-#: as steps), with R^2 = 0.25 only: the machine was shared (load average ~12 on 2 cores) and two
-#: renders with identical counts took 1.10 s and 1.84 s. Shadow rays vary little between settings
-#: (they follow the cut size), so the modelled cost ranks settings by their search steps, which is
-#: also the paper's measure of the search's work; the weights only matter through their ratio.
-COST_MODEL = CostModel(step_us=3.74, ray_us=0.69, cluster_us=0.0,
-                       note="calibrated on cornell 64x48 (R^2 = 0.25, shared machine); see jaxcuts._tune.COST_MODEL")
+#: Calibrated with ``calibrate_cost_model([(load_scene("scenes/study.toml"), 160, 120),
+#: (load_scene("scenes/conference.toml"), 160, 120), (load_scene("scenes/study.toml"), 320,
+#: 240)], settings=[("lightcuts", 40, 10.0)] + [("spatial", g, a) for g in (10, 20, 40, 80)
+#: for a in (4.0, 10.0, 25.0)])`` on the development machine (2 cores, one core per render, JAX on
+#: the CPU, Embree 4 through embreex), 28 settings: non-negative least squares gave 0.117 us per
+#: search step, 0.194 us per shadow ray, 40.2 us per cluster and 3.21 ms per search pass, with
+#: R^2 = 0.59 (the machine was loaded: settings with identical counts differed by up to 30 %).
+#: The pass and cluster terms are what the step count alone missed: at low resolution a
+#: spatial render's fixed cost per pass and per cluster decides whether it beats Lightcuts
+#: (the step-only model, 3.74 us per step and 0.69 per ray, ranked settings by steps alone).
+COST_MODEL = CostModel(step_us=0.117, ray_us=0.194, cluster_us=40.2, pass_us=3214.0,
+                       note="calibrated on study 160x120 and 320x240, conference 160x120 "
+                            "(R^2 = 0.59, loaded machine); see jaxcuts._tune.COST_MODEL")
 
 
 def cost_features(stats: dict) -> tuple[float, float, float, int]:
@@ -93,6 +100,11 @@ def cost_features(stats: dict) -> tuple[float, float, float, int]:
     r = float(stats.get("shadow_rays", 0))
     k = float(stats.get("clusters", 0))
     return s, r, k, p
+
+
+def pass_count(stats: dict) -> int:
+    """The search passes of a render, the representatives' initial-cut searches included."""
+    return int(stats.get("passes", 0)) + int(stats.get("initial_passes", 0))
 
 
 def method_seconds(stats: dict) -> float:
@@ -111,10 +123,12 @@ def calibrate_cost_model(scene, *, width: int = 64, height: int = 48, settings=N
 
     **Arguments:**
 
-    - `scene`: the calibration scene; `width`, `height`: its resolution.
-    - `settings`: a list of ``(method, grid_res, angle_deg)`` (default: lightcuts and 7 spatial
+    - `scene`: the calibration scene, or a list of scenes (one fit over all of them; a scene
+      may be given as ``(scene, width, height)`` to calibrate at its own resolution);
+      `width`, `height`: the resolution otherwise.
+    - `settings`: a list of ``(method, grid_res, angle_deg)`` (default: lightcuts and 8 spatial
       settings spanning the tuning box).
-    - `repeats`: renders per setting (the fastest counts; the first also compiles).
+    - `repeats`: warm renders per setting after one that also compiles (the fastest counts).
 
     **Returns:** ``(model, rows)``, `rows` one dict per setting with the counts, the time, the
     model's prediction; ``rows[0]["r2"]`` holds the fit's coefficient of determination.
@@ -123,31 +137,37 @@ def calibrate_cost_model(scene, *, width: int = 64, height: int = 48, settings=N
 
     from ._render import render
 
-    settings = settings or [("lightcuts", 40, 10.0), ("spatial", 10, 2.0), ("spatial", 10, 40.0),
-                            ("spatial", 20, 10.0), ("spatial", 40, 10.0), ("spatial", 60, 20.0),
-                            ("spatial", 120, 2.0), ("spatial", 120, 40.0)]
+    settings = settings or [("lightcuts", 40, 10.0)] + [
+        ("spatial", g, a) for g, a in ((10, 2.0), (10, 21.0), (20, 10.0), (40, 2.0), (40, 10.0),
+                                       (40, 40.0), (80, 21.0), (120, 10.0))]
+    scenes = scene if isinstance(scene, (list, tuple)) else [scene]
     rows = []
-    for method, g, a in settings:
-        best = None
-        for _ in range(max(1, repeats)):
-            r = render(scene, method, width=width, height=height, grid_res=int(g), angle_deg=float(a),
-                       seed=seed, count_over_split=False)
-            t = method_seconds(r.stats)
-            if best is None or t < best[0]:
-                best = (t, r.stats)
-        s, ry, k, p = cost_features(best[1])
-        rows.append(dict(method=method, grid_res=int(g), angle_deg=float(a), steps=s, rays=ry,
-                         clusters=k, points=p, seconds=best[0]))
-    a = np.array([[r["steps"], r["rays"], r["clusters"]] for r in rows]) * 1e-6
+    for item in scenes:
+        sc, w, h = item if isinstance(item, tuple) else (item, width, height)
+        for method, g, a in settings:
+            kw = dict(width=w, height=h, grid_res=int(g), angle_deg=float(a), seed=seed)
+            render(sc, method, **kw)  # compiles, fills the caches
+            best = None
+            for _ in range(max(1, repeats)):
+                r = render(sc, method, **kw)
+                t = method_seconds(r.stats)
+                if best is None or t < best[0]:
+                    best = (t, r.stats)
+            st_s, ry, k, p = cost_features(best[1])
+            rows.append(dict(scene=sc.name, width=w, height=h, method=method, grid_res=int(g),
+                             angle_deg=float(a), steps=st_s, rays=ry, clusters=k,
+                             passes=pass_count(best[1]), points=p, seconds=best[0]))
+    a = np.array([[r["steps"], r["rays"], r["clusters"], r["passes"]] for r in rows]) * 1e-6
     b = np.array([r["seconds"] for r in rows])
-    w, _ = nnls(a, b)
-    pred = a @ w
+    wt, _ = nnls(a, b)
+    pred = a @ wt
     r2 = 1.0 - float(np.sum((b - pred) ** 2) / max(np.sum((b - b.mean()) ** 2), 1e-30))
     for r, pr in zip(rows, pred):
         r["predicted_seconds"] = float(pr)
     rows[0]["r2"] = r2
-    model = CostModel(step_us=float(w[0]), ray_us=float(w[1]), cluster_us=float(w[2]),
-                      note=f"calibrated on {scene.name} {width}x{height}, R^2 = {r2:.3f}")
+    names = ", ".join(sorted({f"{r['scene']} {r['width']}x{r['height']}" for r in rows}))
+    model = CostModel(step_us=float(wt[0]), ray_us=float(wt[1]), cluster_us=float(wt[2]),
+                      pass_us=float(wt[3]), note=f"calibrated on {names}, R^2 = {r2:.3f}")
     return model, rows
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import SCENES
-from jaxcuts import SceneError
+from jaxcuts import SceneError, load_scene
 from jaxcuts import _tune as tu
 
 
@@ -92,10 +92,13 @@ def test_fit_needs_six_points():
 
 
 def test_cost_model():
-    m = tu.CostModel(step_us=2.0, ray_us=1.0, cluster_us=10.0)
-    stats = dict(points=100, search_steps_mean=50.0, shadow_rays=3000, clusters=20)
-    assert m.cost(stats) == pytest.approx((2 * 5000 + 3000 + 200) / 100)
+    m = tu.CostModel(step_us=2.0, ray_us=1.0, cluster_us=10.0, pass_us=100.0)
+    stats = dict(points=100, search_steps_mean=50.0, shadow_rays=3000, clusters=20, passes=7,
+                 initial_passes=3)
+    assert m.cost(stats) == pytest.approx((2 * 5000 + 3000 + 200 + 100 * 10) / 100)
+    assert tu.CostModel(step_us=2.0, ray_us=1.0, cluster_us=0.0).cost(stats) == pytest.approx(130.0)
     assert tu.COST_MODEL.step_us > 0 and tu.COST_MODEL.ray_us >= 0 and tu.COST_MODEL.cluster_us >= 0
+    assert tu.COST_MODEL.pass_us > 0  # each pass has a fixed cost (docs/design.md §4)
 
 
 def test_cli_rejects_bad_input(tmp_path):
@@ -129,3 +132,14 @@ def test_tune_cornell_through_the_cli(tmp_path, capsys):
     assert saved["measured_cost"] == pytest.approx(measured[(saved["grid_res"], saved["angle_deg"])])
     assert saved["measured_cost"] <= saved["default"]["cost"] + 1e-9
     assert len(saved["surrogate"]["coefficients"]) == 6
+
+
+def test_calibrate_cost_model_fits_all_four_weights_over_several_scenes():
+    scene = load_scene(os.path.join(SCENES, "cornell.toml"))
+    settings = [("lightcuts", 40, 10.0), ("spatial", 4, 10.0), ("spatial", 12, 10.0), ("spatial", 40, 10.0),
+                ("spatial", 40, 40.0)]
+    model, rows = tu.calibrate_cost_model([(scene, 24, 18), (scene, 32, 24)], settings=settings, repeats=1)
+    assert len(rows) == 10 and {(r["width"], r["height"]) for r in rows} == {(24, 18), (32, 24)}
+    assert min(model.step_us, model.ray_us, model.cluster_us, model.pass_us) >= 0
+    assert all(r["passes"] > 0 and r["seconds"] > 0 for r in rows)
+    assert rows[0]["r2"] <= 1.0 and "cornell 24x18" in model.note and "cornell 32x24" in model.note
