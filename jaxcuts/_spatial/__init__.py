@@ -39,5 +39,5 @@ from .method import (COARSEN_MODES, DEFAULT_COARSEN, DEFAULT_LOCAL, DEFAULT_LOCA
                      render_spatial)
 from .prune import (_coarsen_after_wave, _merge_pairs, _needed_cuts, _packed_width,
                     _pair_candidates, _prune_parts, _searched)
-from .waves import (MAIN_GROUP_SHARE, _TIME_KEYS, _add_stats, _merge_call_stats, _parse_waves,
+from .waves import (_TIME_KEYS, _add_stats, _merge_call_stats, _parse_waves,
                     _search_calls, _search_from_cuts, _spread_rank, _width_groups)

@@ -52,38 +52,28 @@ def _parse_waves(waves) -> tuple[int, ...]:
     return waves
 
 
-MAIN_GROUP_SHARE = 0.1
-
-
 def _width_groups(size: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """The search calls of one wave: ``(width, positions)`` per call, from the start cuts' sizes.
 
     A call pads its start rows to one width (a power of two, at least 8), and every call is its
-    own series of passes, whose fixed cost (kernel dispatch, selection, an Embree batch) is paid
-    per pass whatever the points in it. So the groups by width are merged where padding costs
-    little: every group narrower than the widest that holds `MAIN_GROUP_SHARE` of the points
-    joins it (a narrow start, the roots of the small clusters' points, grows to that width
-    anyway), and wider groups join
-    the next while their points fit in one pool of the wider capacity (no queue). Measured on
-    the study at 160x120, one core: the roots' 6,351 points in their own call took 213 passes
-    and 1.16 s, the 2,589 samples 172 passes and 0.37 s; in one call, 230 passes and 1.36 s,
-    and the whole render 5 % less (medians of 7, interleaved).
+    own series of passes, whose fixed cost (kernel dispatch, selection, an Embree batch: about
+    3 ms, `jaxcuts._tune.COST_MODEL`) is paid per pass whatever the points in it. So neighbouring
+    groups by width are merged, the narrower padded to the wider, while their points fit in one
+    pool of the wider capacity: without a queue the merged call takes the passes of its longest
+    search, not their sum. Beyond a pool a merge costs more than it saves (the wider pool holds
+    fewer rows): on the conference room at 160x120 (one core) the small clusters' 4,668 points
+    merged with 2,951 samples into one 512-slot pool took 2.17 s, in their own calls 1.83 s.
     """
     from .._cuts import POOL_SLOTS, _capacities
 
     width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
-    widths, counts = np.unique(width, return_counts=True)
-    if len(widths) == 0:
-        return []
-    main = int(widths[counts >= MAIN_GROUP_SHARE * counts.sum()].max())
-    width = np.maximum(width, main)
     groups: list[tuple[int, np.ndarray]] = []
     for wdt in np.unique(width):
         sel = np.nonzero(width == wdt)[0]
-        if groups and int(wdt) > main:
+        if groups:
             w0, sel0 = groups[-1]
             rows = POOL_SLOTS // _capacities(int(wdt), 1 << 30)[0]
-            if w0 > main and len(sel0) + len(sel) <= rows:
+            if len(sel0) + len(sel) <= rows:
                 groups[-1] = (int(wdt), np.concatenate([sel0, sel]))
                 continue
         groups.append((int(wdt), sel))
