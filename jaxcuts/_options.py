@@ -16,6 +16,8 @@ import dataclasses
 import math
 from typing import Any, Mapping
 
+import numpy as np
+
 from ._errors import SceneError
 
 # Accepted by every method even where its options class has no such field (ignored there).
@@ -23,29 +25,32 @@ RENDER_WIDE = frozenset({"error_ratio", "max_cut", "grid_res", "angle_deg", "see
 
 
 def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
-    """`value` as an int in [lo, hi]; a `SceneError` naming `name` otherwise (bools are refused)."""
-    try:
-        import numpy as np
-
-        ok = not isinstance(value, bool) and isinstance(value, (int, np.integer))
-    except ImportError:  # pragma: no cover
-        ok = isinstance(value, int) and not isinstance(value, bool)
+    """`value` as an int in [lo, hi] (no upper end: None); a `SceneError` naming `name` otherwise
+    (bools are refused)."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, np.integer))
     if not ok or value < lo or (hi is not None and value > hi):
-        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
-        raise SceneError(f"{name}: must be an integer in {rng}, got {value!r}")
+        rng = ("a non-negative integer" if lo == 0 else f"an integer >= {lo}") if hi is None \
+            else f"an integer in [{lo}, {hi}]"
+        raise SceneError(f"{name}: must be {rng}, got {value!r}")
     return int(value)
 
 
 def check_float(name: str, value: Any, lo: float, hi: float, *, open_lo: bool = False,
                 open_hi: bool = False) -> float:
-    """`value` as a finite float in the interval; a `SceneError` naming `name` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(value, "__float__"):
-        raise SceneError(f"{name}: must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < lo or v > hi or (open_lo and v == lo) or (open_hi and v == hi):
+    """`value` (a Python int or float) as a finite float in the interval; a `SceneError` naming
+    `name` and the interval otherwise."""
+    ok = isinstance(value, (int, float)) and math.isfinite(value)
+    if not ok or value < lo or value > hi or (open_lo and value == lo) or (open_hi and value == hi):
         lb, rb = "(" if open_lo else "[", ")" if open_hi else "]"
         raise SceneError(f"{name}: must be in {lb}{lo:g}, {hi:g}{rb}, got {value!r}")
-    return v
+    return float(value)
+
+
+def check_spp(spp: Any) -> int:
+    """Camera samples per pixel: an integer in [1, 4096]."""
+    if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or not 1 <= spp <= 4096:
+        raise SceneError(f"spp: must be a positive integer (at most 4096), got {spp!r}")
+    return int(spp)
 
 
 def check_bool(name: str, value: Any) -> bool:
@@ -74,7 +79,7 @@ class Options:
         check_float("error_ratio", self.error_ratio, 0.0, 1.0, open_lo=True, open_hi=True)
         check_int("max_cut", self.max_cut, 1, 1_000_000)
         check_int("seed", self.seed, 0)
-        check_int("spp", self.spp, 1, 4096)
+        check_spp(self.spp)
 
     @classmethod
     def from_kwargs(cls, kwargs: Mapping[str, Any], method: str = "") -> "Options":

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
 import time
 from typing import Any, Callable
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from ._embree import tracer_for
 from ._errors import SceneError
-from ._options import Options
+from ._options import Options, check_float, check_int, check_spp
 from ._scene import Scene
 
 
@@ -162,28 +161,19 @@ def method_options(method: str, **kwargs) -> Options:
 
 
 def check_options(opts: dict, *, spp: int = 1, width: int | None = None, height: int | None = None) -> dict:
-    """Validate the common render options (raises `SceneError` naming the parameter); returns `opts`."""
-    if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or not 1 <= spp <= 4096:
-        raise SceneError(f"spp: must be a positive integer (at most 4096), got {spp!r}")
+    """Validate the common render options (raises `SceneError` naming the parameter); returns `opts`.
+
+    The checkers are the option classes' own (`jaxcuts._options`), so the CLI and sweeps can check
+    before loading a scene and get the messages `render` would give."""
+    check_spp(spp)
     for name, val in (("width", width), ("height", height)):
-        if val is not None and (isinstance(val, bool) or not isinstance(val, (int, np.integer))
-                                or not 1 <= val <= 16384):
-            raise SceneError(f"{name}: must be an integer in [1, 16384], got {val!r}")
-    er = opts["error_ratio"]
-    if not (isinstance(er, (int, float)) and math.isfinite(er) and 0 < er < 1):
-        raise SceneError(f"error_ratio: must be in (0, 1), got {er!r}")
-    mc = opts["max_cut"]
-    if isinstance(mc, bool) or not isinstance(mc, (int, np.integer)) or not 1 <= mc <= 1_000_000:
-        raise SceneError(f"max_cut: must be an integer in [1, 1000000], got {mc!r}")
-    gr = opts["grid_res"]
-    if isinstance(gr, bool) or not isinstance(gr, (int, np.integer)) or not 1 <= gr <= 4096:
-        raise SceneError(f"grid_res: must be an integer in [1, 4096], got {gr!r}")
-    ad = opts["angle_deg"]
-    if not (isinstance(ad, (int, float)) and math.isfinite(ad) and 0 <= ad <= 180):
-        raise SceneError(f"angle_deg: must be in [0, 180], got {ad!r}")
-    sd = opts["seed"]
-    if isinstance(sd, bool) or not isinstance(sd, (int, np.integer)) or sd < 0:
-        raise SceneError(f"seed: must be a non-negative integer, got {sd!r}")
+        if val is not None:
+            check_int(name, val, 1, 16384)
+    check_float("error_ratio", opts["error_ratio"], 0.0, 1.0, open_lo=True, open_hi=True)
+    check_int("max_cut", opts["max_cut"], 1, 1_000_000)
+    check_int("grid_res", opts["grid_res"], 1, 4096)
+    check_float("angle_deg", opts["angle_deg"], 0.0, 180.0)
+    check_int("seed", opts["seed"], 0)
     return opts
 
 

@@ -22,37 +22,30 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._cuts import SPLIT_FRACTION
-from .._options import Options, check_float, check_int
-from .common import (_LUMA, PointValues, Samples, _acc, _normals_agree, _overhead, _pack_left, _search,
+from .._options import check_float, check_int
+from .common import (_LUMA, BlockOptions, PointValues, Samples, _acc, _normals_agree, _overhead, _pack_left, _search,
                      _shade_timed, _visible_timed)
 
 SCALE_CAP = 16.0
 
 
 @dataclasses.dataclass(frozen=True)
-class CoherentOptions(Options):
-    """`method="coherent"` (coherent lightcuts): the common options and
+class CoherentOptions(BlockOptions):
+    """`method="coherent"` (coherent lightcuts): `BlockOptions` and
 
     - `max_block`, `min_block`: the quadtree's first and smallest blocks, in pixels (16, 2).
     - `similarity`: the least mean Jaccard index of the samples' cuts for a block to be a leaf (0.5).
-    - `block_angle_deg`: the samples' normals must lie within this angle of each other (25).
-    - `split_fraction`: of the searches (Lightcuts' `SPLIT_FRACTION`).
     """
 
     max_block: int = 16
     min_block: int = 2
     similarity: float = 0.5
-    block_angle_deg: float = 25.0
-    split_fraction: float = SPLIT_FRACTION
 
     def __post_init__(self):
         super().__post_init__()
         check_int("max_block", self.max_block, 1, 4096)
         check_int("min_block", self.min_block, 1, 4096)
         check_float("similarity", self.similarity, 0.0, 1.0)
-        check_float("block_angle_deg", self.block_angle_deg, 0.0, 180.0)
-        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,11 +21,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._cuts import SPLIT_FRACTION
+from .._options import Options, check_float
 from .._radiometry import LUMA, contribution
 
 _LUMA = np.asarray(LUMA, np.float64)
 _SHADE_SLOTS = 1 << 17
 _TIME_KEYS = ("time_search_s", "time_visibility_s", "time_shading_s", "compile_s", "time_overhead_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockOptions(Options):
+    """The options both image-coherence baselines share, beside the common ones:
+
+    - `block_angle_deg`: the samples' (corners') normals must lie within this angle of each
+      other (25).
+    - `split_fraction`: of the searches (Lightcuts' `SPLIT_FRACTION`).
+    """
+
+    block_angle_deg: float = 25.0
+    split_fraction: float = SPLIT_FRACTION
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_float("block_angle_deg", self.block_angle_deg, 0.0, 180.0)
+        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
 
 
 # --------------------------------------------------------------------------------------------

@@ -23,34 +23,28 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._cuts import SPLIT_FRACTION
-from .._options import Options, check_float, check_int
-from .common import (PointValues, Samples, _acc, _coplanar, _cut_pairs, _intervals, _normals_agree,
+from .._options import check_float, check_int
+from .common import (BlockOptions, PointValues, Samples, _acc, _coplanar, _cut_pairs, _intervals, _normals_agree,
                      _overhead, _pack_left, _rows, _search, _search_from, _shade_timed,
                      _visible_timed, merge_cuts)
 
 
 @dataclasses.dataclass(frozen=True)
-class ReconstructionOptions(Options):
-    """`method="reconstruction"` (reconstruction cuts): the common options and
+class ReconstructionOptions(BlockOptions):
+    """`method="reconstruction"` (reconstruction cuts): `BlockOptions` (the corners' normals
+    within `block_angle_deg`) and
 
     - `block_size`: the side in pixels of the blocks whose corners are searched (8).
-    - `block_angle_deg`: the corners' normals must lie within this angle of each other (25).
-    - `depth_tolerance`: and their depths within this share of each other (0.3).
-    - `split_fraction`: of the searches (Lightcuts' `SPLIT_FRACTION`).
+    - `depth_tolerance`: the corners' depths within this share of each other (0.3).
     """
 
     block_size: int = 8
-    block_angle_deg: float = 25.0
     depth_tolerance: float = 0.3
-    split_fraction: float = SPLIT_FRACTION
 
     def __post_init__(self):
         super().__post_init__()
         check_int("block_size", self.block_size, 1, 4096)
-        check_float("block_angle_deg", self.block_angle_deg, 0.0, 180.0)
         check_float("depth_tolerance", self.depth_tolerance, 0.0, 1e30)
-        check_float("split_fraction", self.split_fraction, 0.0, 1.0)
 
 
 class Tolerances(NamedTuple):

@@ -102,7 +102,7 @@ class SpatialOptions(Options):
             check_bool("spread", self.spread)
         if self.split_fraction is not None:
             check_float("split_fraction", self.split_fraction, 0.0, 1.0)
-        check_float("quorum", self.quorum, 0.0, 1.0)
+        check_float("quorum", self.quorum, 0.0, 1.0, open_lo=True)
         check_int("local", self.local, 0, 64)
         check_float("local_budget", self.local_budget, 0.0, 1e30)
         check_float("threshold_scale", self.threshold_scale, 1.0, 1e30)
