@@ -60,3 +60,25 @@ def three_kinds_scene(seed=0, size=(40, 30), counts=(15, 25, 8), sphere_subdivis
     ])
     cam = jc.Camera(eye=(3.5, 3.0, 4.5), target=(0, 0.4, 0), width=size[0], height=size[1], fov_deg=50)
     return jc.Scene(meshes=meshes, lights=lights, camera=cam), meshes
+
+
+def covers_each_light_once(tree, nodes) -> bool:
+    """The node ids `nodes` (a cut, possibly padded at its end with -1) cover every light of
+    `tree` exactly once, and the padding is only at the end."""
+    nodes = np.asarray(nodes).ravel()
+    valid = nodes[nodes >= 0]
+    if not np.all(nodes[len(valid):] < 0):
+        return False  # a -1 in the middle: not a packed cut
+    count = np.zeros(tree.num_lights, int)
+    for v in valid:
+        count[tree.lights_of(int(v))] += 1
+    return bool(np.all(count == 1))
+
+
+def is_below(tree, a, b) -> bool:
+    """Node `a` is `b` or a descendant of `b`."""
+    while a >= 0:
+        if a == b:
+            return True
+        a = int(tree.parent[a])
+    return False

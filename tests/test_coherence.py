@@ -11,7 +11,7 @@ import jaxcuts as jc
 from jaxcuts import _coherence as C
 
 from conftest import SCENES, relative_luminance_error
-from helpers import quad
+from helpers import covers_each_light_once, is_below, quad
 
 
 def _random_tree(n=200, seed=0):
@@ -35,23 +35,6 @@ def _random_cut(tree, rng, p_split=0.7):
     return np.array(cut)
 
 
-def _covers_once(tree, nodes):
-    count = np.zeros(tree.num_lights, int)
-    for v in nodes:
-        s = tree.start[v]
-        count[tree.leaf_order[s:s + tree.num_leaves[v]]] += 1
-    return np.all(count == 1)
-
-
-def _is_below(tree, a, b):
-    """Node a is b or a descendant of b."""
-    while a >= 0:
-        if a == b:
-            return True
-        a = int(tree.parent[a])
-    return False
-
-
 def test_merge_cuts_refine_and_coarsen():
     tree = _random_tree()
     rng = np.random.default_rng(1)
@@ -62,13 +45,13 @@ def test_merge_cuts_refine_and_coarsen():
         gm, nm = C.merge_cuts(tree, group, nodes, mode=mode)
         for g, cs in enumerate(cuts):
             merged = nm[gm == g]
-            assert _covers_once(tree, merged)
+            assert covers_each_light_once(tree, merged)
             for c in cs:
                 for v in merged:  # every merged node is below (fine) / above (coarse) a node of c
                     if mode == "fine":
-                        assert any(_is_below(tree, int(v), int(u)) for u in c)
+                        assert any(is_below(tree, int(v), int(u)) for u in c)
                     else:
-                        assert any(_is_below(tree, int(u), int(v)) for u in c)
+                        assert any(is_below(tree, int(u), int(v)) for u in c)
             sizes = [len(c) for c in cs]
             if mode == "fine":
                 assert len(merged) >= max(sizes)

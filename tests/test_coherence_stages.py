@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import jaxcuts as jc
+from helpers import covers_each_light_once, is_below
 from jaxcuts._coherence import coherent as CO
 from jaxcuts._coherence import reconstruction as RC
 from jaxcuts._coherence.common import _LUMA, PointValues, Samples
@@ -38,22 +39,6 @@ def tree_of(ctx):
     from jaxcuts._tree import tree_for
 
     return tree_for(ctx.scene, int(ctx.options.seed))
-
-
-def covers_once(tree, nodes):
-    count = np.zeros(tree.num_lights, int)
-    for v in nodes:
-        s = tree.start[v]
-        count[tree.leaf_order[s:s + tree.num_leaves[v]]] += 1
-    return bool(np.all(count == 1))
-
-
-def is_below(tree, a, b):
-    while a >= 0:
-        if a == b:
-            return True
-        a = int(tree.parent[a])
-    return False
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,7 +86,7 @@ def test_corner_cuts_are_cuts_with_their_own_visibility(recon):
     assert len(c.pair_row) == len(c.pair_node) == len(c.visible) == (c.cut >= 0).sum()
     assert c.retraced == 0  # the search's own visibility, no second rays
     for i in range(k):
-        assert covers_once(tree, c.cut[i][c.cut[i] >= 0])
+        assert covers_each_light_once(tree, c.cut[i][c.cut[i] >= 0])
     assert np.array_equal(np.bincount(c.pair_row, minlength=k), c.result.cut_size)
     assert 0 < c.visible.mean() <= 1
 
@@ -145,7 +130,7 @@ def test_refined_cuts_refine_every_corner_cut(recon):
     assert set(np.unique(ref.cls)) <= {0, 1, 2} and np.all(ref.cls[ref.nodes < 0] == 0)
     for i in range(len(pb)):
         nodes = ref.nodes[i][ref.nodes[i] >= 0]
-        assert len(nodes) == ref.size[i] and covers_once(tree, nodes)
+        assert len(nodes) == ref.size[i] and covers_each_light_once(tree, nodes)
         for a in range(4):
             cut = c.cut[b.row[pb[i], a]]
             cut = cut[cut >= 0]
@@ -178,7 +163,7 @@ def test_coarse_frontiers_coarsen_the_corner_cuts(recon):
     for i, blk in enumerate(blocks):
         nodes = fr[i][fr[i] >= 0]
         assert np.all(fr[i][:len(nodes)] >= 0)  # packed to the left
-        assert covers_once(tree, nodes)
+        assert covers_each_light_once(tree, nodes)
         for a in range(4):
             if b.row[blk, a] >= 0:
                 cut = c.cut[b.row[blk, a]]
@@ -249,7 +234,7 @@ def test_sample_cuts_are_searched_once_and_cached(coh):
     cuts.ensure(np.concatenate([rows, [-1]]))  # cached (and a miss): no new search
     assert coh.acc == before
     for r in rows.tolist():
-        assert covers_once(coh.tree, cuts.cut[r]) and len(cuts.cut[r]) == cuts.result[r][1]
+        assert covers_each_light_once(coh.tree, cuts.cut[r]) and len(cuts.cut[r]) == cuts.result[r][1]
         assert cuts.luminance[r] == pytest.approx(float(cuts.result[r][0] @ _LUMA))
 
 
@@ -297,7 +282,7 @@ def test_block_cuts_are_cuts_charged_per_sample(coh, coh_blocks):
     bc, tree = coh_blocks, coh.tree
     assert bc.cut.shape[0] == len(coh.qt.block_leaves) == len(bc.search_steps) == len(bc.shadow_rays)
     for row in bc.cut:
-        assert covers_once(tree, row[row >= 0])
+        assert covers_each_light_once(tree, row[row >= 0])
     assert np.all(bc.search_steps >= (bc.cut >= 0).sum(1))
 
 

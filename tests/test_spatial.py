@@ -6,7 +6,7 @@ import pytest
 import jaxcuts as jc
 from jaxcuts._spatial import (cluster_image, cluster_points, cluster_points_sequential,
                               make_grid)
-from helpers import quad
+from helpers import covers_each_light_once, quad
 
 # --------------------------------------------------------------------------------------------
 # Grid
@@ -145,12 +145,6 @@ def test_cluster_image_colours_clusters_and_draws_cells():
 # --------------------------------------------------------------------------------------------
 
 
-def _covers_each_light_once(tree, nodes) -> bool:
-    nodes = [int(c) for c in nodes if c >= 0]
-    lights = np.concatenate([tree.lights_of(c) for c in nodes]) if nodes else np.zeros(0, int)
-    return np.array_equal(np.sort(lights), np.arange(tree.num_lights))
-
-
 @pytest.fixture(scope="module")
 def small_run():
     """A spatial search on the small scene with big cells (many points per cluster)."""
@@ -185,7 +179,7 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     assert cl.num_clusters > 10 and len(pts) / cl.num_clusters > 4
     np.testing.assert_array_equal((init.cut >= 0).sum(1), init.size)
     for k in range(cl.num_clusters):
-        assert _covers_each_light_once(tree, init.cut[k]), k
+        assert covers_each_light_once(tree, init.cut[k]), k
     # formula (4) at the representative, threshold of the unshadowed estimate (times the scale)
     tarr = tree_arrays(tree, scene.lights)
     reps = pts.subset(cl.representative)
@@ -256,7 +250,7 @@ def _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res, max_cut=200):
     rng = np.random.default_rng(0)
     check = rng.choice(len(pts), size=min(200, len(pts)), replace=False)
     for i in check:
-        assert _covers_each_light_once(tree, cut[i]), i
+        assert covers_each_light_once(tree, cut[i]), i
     # bounds of every node of every cut (ordinary bound, leaves 0) against the final threshold
     bound = node_bounds_at(tree, lights, pts, mt, cut)
     rows, cols = np.nonzero(cut >= 0)
@@ -302,7 +296,7 @@ def test_progressive_coarsening_keeps_valid_cuts(small_run):
     assert res.wave.max() == 2 and len(res.cuts_used) == 3
     for cuts in res.cuts_used:
         for k in range(0, res.clustering.num_clusters, 3):
-            assert _covers_each_light_once(tree, cuts.cut[k])
+            assert covers_each_light_once(tree, cuts.cut[k])
         np.testing.assert_array_equal((cuts.cut >= 0).sum(1), cuts.size)
     # later waves start from cuts no finer than the earlier ones
     assert np.all(res.cuts_used[2].size <= res.cuts_used[0].size)
@@ -382,7 +376,7 @@ def test_meet_of_cuts_is_the_boundary_of_the_nodes_every_cut_split(small_run):
     assert meet.shape[0] == 5
     for g in range(5):
         row = [int(x) for x in meet[g] if x >= 0]
-        assert _covers_each_light_once(tree, row), g
+        assert covers_each_light_once(tree, row), g
         members = [cuts[i] for i in range(len(cuts)) if group[i] == g]
         if not members:
             assert sorted(row) == sorted(int(r) for r in tree.roots)
@@ -459,7 +453,7 @@ def test_meet_with_a_quorum_splits_the_nodes_that_enough_cuts_split(small_run, q
         need = max(1, int(np.ceil(quorum * len(members) - 1e-9)))
         split = {nd for s in members for nd in s if sum(nd in t for t in members) >= need}
         row = [int(x) for x in got[g] if x >= 0]
-        assert _covers_each_light_once(tree, row), g
+        assert covers_each_light_once(tree, row), g
         for nd in row:  # the boundary of the split set
             assert nd not in split and (tree.parent[nd] < 0 or int(tree.parent[nd]) in split)
         assert len(row) == len(tree.roots) + len(split)
@@ -500,7 +494,7 @@ def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
                          return_cut=True, min_cluster=0)
     rng = np.random.default_rng(2)
     for i in rng.choice(len(pts), size=min(100, len(pts)), replace=False):
-        assert _covers_each_light_once(tree, res.cut[i]), i
+        assert covers_each_light_once(tree, res.cut[i]), i
     # a higher threshold at the representative: coarser initial cuts
     assert res.initial.size.sum() < base.initial.size.sum()
     # each point's steps: the cut it started from plus two per split (plus, for samples, the
@@ -531,7 +525,7 @@ def test_first_wave_sized_per_cluster_with_sample_share(small_run):
     assert np.all(res.wave[res.clustering.representative] == 0)
     assert np.any(got < np.minimum(size, 16))  # some cluster got fewer samples than the default
     for i in np.random.default_rng(3).choice(len(pts), size=min(60, len(pts)), replace=False):
-        assert _covers_each_light_once(tree, res.cut[i]), i
+        assert covers_each_light_once(tree, res.cut[i]), i
     with pytest.raises(ValueError, match="sample_share"):
         spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, sample_share=0.0)
 
@@ -568,7 +562,7 @@ def test_needed_cuts_merge_exactly_the_pairs_whose_parent_meets_the_criterion(sm
         merge = {p for p, e in zip(parents, pb) if e <= thr[i]}
         want = sorted([c for c in nodes if int(tree.parent[c]) not in merge] + list(merge))
         assert sorted(int(x) for x in rows_all[i] if x >= 0) == want, i
-        assert _covers_each_light_once(tree, rows[i]), i
+        assert covers_each_light_once(tree, rows[i]), i
         assert evals_all[i] == len(parents)
         # the filter evaluates only pairs whose children's bounds fit under the threshold ...
         fit = [p for p in parents if b[int(tree.left[p])] + b[int(tree.right[p])] <= thr[i]]
@@ -583,7 +577,7 @@ def test_needed_cuts_merge_exactly_the_pairs_whose_parent_meets_the_criterion(sm
     assert np.all(evals_deep >= evals) and np.all((deep >= 0).sum(1) <= (rows >= 0).sum(1))
     for i in range(0, len(idx), 10):
         nodes = {int(c) for c in deep[i] if c >= 0}
-        assert _covers_each_light_once(tree, list(nodes)), i
+        assert covers_each_light_once(tree, list(nodes)), i
         parents = sorted({int(tree.parent[c]) for c in nodes if tree.parent[c] >= 0
                           and int(tree.left[tree.parent[c]]) in nodes
                           and int(tree.right[tree.parent[c]]) in nodes})
@@ -614,7 +608,7 @@ def test_pruned_samples_keep_valid_cuts_and_pay_their_evaluations(small_run):
     plain = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
                            prune=False, **kw)
     for i in np.random.default_rng(5).choice(len(pts), size=min(100, len(pts)), replace=False):
-        assert _covers_each_light_once(tree, res.cut[i]), i
+        assert covers_each_light_once(tree, res.cut[i]), i
     # samples (waves before the last) pay the parents they evaluate; the last wave pays none
     last = res.wave == res.wave.max()
     assert np.all(res.prune_steps[last] == 0) and res.prune_steps[~last].sum() > 0

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import jaxcuts as jc
+from helpers import covers_each_light_once
 from jaxcuts._spatial import driver as D
 from jaxcuts._spatial import (DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET, DEFAULT_MIN_CLUSTER,
                               DEFAULT_SAMPLE_SHARE, DEFAULT_THRESHOLD_SCALE, DEFAULT_WAVES,
@@ -57,14 +58,6 @@ def staged(setup):
             rec["samples"].append((st.samples.copy(), st.sample_cut.copy()))
     rec["result"] = D.finish(pb, s, st, grid, clustering, initial, waves, {})
     return rec
-
-
-def covers_once(tree, nodes):
-    nodes = [int(c) for c in nodes if c >= 0]
-    count = np.zeros(tree.num_lights, int)
-    for v in nodes:
-        count[tree.lights_of(v)] += 1
-    return bool(np.all(count == 1))
 
 
 def test_resolve_settings_fills_the_defaults_and_names_a_bad_option():
@@ -120,7 +113,7 @@ def test_representative_cuts_cover_every_light_once(setup, staged):
     assert init.cut.shape[0] == init.size.shape[0] == cl.num_clusters
     assert np.array_equal((init.cut >= 0).sum(1), init.size)
     for row in init.cut:
-        assert covers_once(pb.tree, row)
+        assert covers_each_light_once(pb.tree, row)
     roots = np.sort(np.asarray(pb.tree.roots))
     for k in np.nonzero(~waves.searched)[0]:  # not searched: the roots, for free
         assert np.array_equal(np.sort(init.cut[k][init.cut[k] >= 0]), roots) and init.steps[k] == 0
@@ -133,7 +126,7 @@ def test_wave_starts_are_the_clusters_cuts_then_local_meets(setup, staged):
     assert s0.cuts is staged["initial"] and s0.of is cl.cluster  # the first wave: the cluster's cut
     assert len(s1.cuts.cut) <= len(idx1) and s1.of[idx1].max() < len(s1.cuts.cut)
     for row in s1.cuts.cut:  # local meets: valid cuts
-        assert covers_once(pb.tree, row)
+        assert covers_each_light_once(pb.tree, row)
     st = staged["st"]
     assert min(LOCAL_CHOICES) <= st.local_k_mean <= DEFAULT_LOCAL
     assert np.array_equal(st.start_size[idx1], s1.cuts.size[s1.of[idx1]])
@@ -147,7 +140,7 @@ def test_search_wave_gives_every_point_a_full_cut(setup, staged):
         assert np.array_equal(np.sort(ids), idx)  # every point of the wave, once
         for ids, cut, _ in parts:
             for i, row in zip(ids[:50], cut[:50]):
-                assert covers_once(pb.tree, row) and (row >= 0).sum() == st.out["cut_size"][i]
+                assert covers_each_light_once(pb.tree, row) and (row >= 0).sum() == st.out["cut_size"][i]
     assert np.all(st.out["cut_size"] > 0) and np.all(st.out["search_steps"] > 0)
     assert np.isfinite(st.out["radiance"]).all()
 
@@ -175,7 +168,7 @@ def test_update_cluster_cuts_makes_the_meets_of_the_samples(setup, staged):
     got = st.cuts.cut[uc]
     np.testing.assert_array_equal(got[:, :meets.shape[1]], meets)
     for row in st.cuts.cut:
-        assert covers_once(pb.tree, row)
+        assert covers_each_light_once(pb.tree, row)
 
 
 def test_the_stages_compose_to_the_whole_method(setup, staged):
