@@ -107,7 +107,6 @@ class LightcutsOptions(Options):
         super().__post_init__()
         check_float("split_fraction", self.split_fraction, 0.0, 1.0)
         check_bool("keep_cuts", self.keep_cuts)
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 # --------------------------------------------------------------------------------------------

@@ -16,8 +16,9 @@ import numpy as np
 
 from ._bounds import PointData
 from ._kernels import TreeArrays, evaluate_nodes, tree_arrays
+from ._radiometry import LUMA
 
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
+_LUMA = np.asarray(LUMA)
 
 
 # --------------------------------------------------------------------------------------------
