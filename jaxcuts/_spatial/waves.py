@@ -52,7 +52,7 @@ def _parse_waves(waves) -> tuple[int, ...]:
     return waves
 
 
-def _width_groups(size: np.ndarray) -> list[tuple[int, np.ndarray]]:
+def _width_groups(size: np.ndarray, max_cut: int) -> list[tuple[int, np.ndarray]]:
     """The search calls of one wave: ``(width, positions)`` per call, from the start cuts' sizes.
 
     A call pads its start rows to one width (a power of two, at least 8), and every call is its
@@ -71,8 +71,8 @@ def _width_groups(size: np.ndarray) -> list[tuple[int, np.ndarray]]:
     for wdt in np.unique(width):
         sel = np.nonzero(width == wdt)[0]
         if groups:
-            w0, sel0 = groups[-1]
-            rows = POOL_SLOTS // _capacities(int(wdt), 1 << 30)[0]
+            _, sel0 = groups[-1]
+            rows = POOL_SLOTS // _capacities(int(wdt), max_cut)[0]  # the search's first pool
             if len(sel0) + len(sel) <= rows:
                 groups[-1] = (int(wdt), np.concatenate([sel0, sel]))
                 continue
@@ -105,7 +105,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
         return out, []
     cid = cluster[idx]
     threads = num_threads()
-    tasks = _search_calls(cuts.size[cid], threads)
+    tasks = _search_calls(cuts.size[cid], threads, max_cut)
 
     def one(task):
         wdt, sel = task
@@ -146,14 +146,14 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     return out, [part for _, _, part in done if part is not None]
 
 
-def _search_calls(size: np.ndarray, threads: int) -> list[tuple[int, np.ndarray]]:
+def _search_calls(size: np.ndarray, threads: int, max_cut: int) -> list[tuple[int, np.ndarray]]:
     """The search calls of a wave, ``(width, positions)`` each, the largest first: the width
     groups of the start cuts' sizes (`_width_groups`), each cut in parts of bounded memory and,
     with several threads, in a part per thread where the group is large enough."""
     from .._cuts import PARALLEL_MIN_POINTS
 
     tasks = []
-    for wdt, group_sel in _width_groups(size):
+    for wdt, group_sel in _width_groups(size, max_cut):
         # bounded memory: the final cuts and the over-split count hold (points, max cut) arrays
         # (int64 temporaries), so a call takes at most 2^23 frontier slots' worth of points
         step = max(4096, (1 << 23) // int(wdt))
