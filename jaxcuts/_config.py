@@ -42,6 +42,12 @@ def enable_compilation_cache() -> Path | None:
     return path
 
 
+def compilation_cache_enabled() -> bool:
+    """Whether jaxcuts turned JAX's persistent compilation cache on in this process (its kernels'
+    executables are then kept too: `jaxcuts._aot`)."""
+    return _enabled
+
+
 def compilation_cache_policy() -> tuple[bool, str]:
     """Whether `maybe_enable_compilation_cache` would turn the cache on, and why: ``(on, reason)``.
 

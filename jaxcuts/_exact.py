@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import time
 
-import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._aot import kernel
 from ._options import Options
 from ._radiometry import contribution
 from ._render import MethodOutput, RenderContext, _pixel_sums
@@ -22,7 +22,7 @@ POINT_TILE = 256
 LIGHT_TILE = 2048
 
 
-@jax.jit
+@kernel
 def _tile(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lint):
     """Unshadowed contributions of a tile, `(points, lights, 3)`."""
     return contribution(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],

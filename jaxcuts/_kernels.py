@@ -10,13 +10,13 @@ attributes on the device; `_apply` (a pass's children), `_admit` (new pool rows)
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._aot import kernel
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
 from ._lights import DIRECTIONAL, ORIENTED
 from ._radiometry import contribution
@@ -288,7 +288,7 @@ def _rays_to_representatives(pcols, cols, eps):
                         vec("lnrm"), eps)
 
 
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
+@kernel(static_argnames=("bound_fn", "glossy", "oriented", "rays"))
 def _apply(pool: Pool, tree: TreeArrays, row, children, eps, *, bound_fn, glossy: bool,
            oriented: bool, rays: bool):
     """One pass, part 2: bounds ``(2, size)`` and estimates as visible (three ``(2, size)``
@@ -313,7 +313,7 @@ def _apply(pool: Pool, tree: TreeArrays, row, children, eps, *, bound_fn, glossy
     return bnd, est, _rays_to_representatives(pcols, {k: v[1] for k, v in cols.items()}, eps)
 
 
-@functools.partial(jax.jit, donate_argnums=(0,))
+@kernel(donate_argnums=(0,))
 def _admit(pool: Pool, row, point, extra):
     """Write the attributes of admitted points (rows of 16) into pool rows `row` (out of range:
     padding)."""
@@ -321,7 +321,7 @@ def _admit(pool: Pool, row, point, extra):
     return Pool(point=pool.point.at[:, row].set(point.T, **d), extra=pool.extra.at[row].set(extra, **d))
 
 
-@functools.partial(jax.jit, static_argnames=("bound_fn", "glossy", "oriented", "rays"))
+@kernel(static_argnames=("bound_fn", "glossy", "oriented", "rays"))
 def _evaluate_frontier(tree: TreeArrays, node, points, extra, eps, *, bound_fn, glossy: bool,
                        oriented: bool, rays: bool):
     """The initial frontiers' kernel: bounds ``(K,)``, estimates as visible (three ``(K,)``

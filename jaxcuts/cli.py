@@ -2,7 +2,7 @@
 
     jaxcuts render SCENE [-o out.exr|.hdr|.pfm|.png] [--method M] [--width W --height H] [--seed S]
                          [--spp N] [--stats out.json] [--quiet] [-D key=value ...]
-    jaxcuts bench {build,lightcuts,table2,fig4,fig6,pareto,ablate,notebooks} [...]
+    jaxcuts bench {build,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks} [...]
     jaxcuts fetch [NAME ...] [--list]
     jaxcuts batch SWEEP --out DIR [--workers N] [--scheduler ADDRESS]
     jaxcuts report DIR
@@ -104,7 +104,7 @@ def _cmd_render(args) -> int:
     return 0
 
 
-_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6", "pareto", "ablate", "notebooks")
+_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6", "pareto", "ablate", "compile", "notebooks")
 
 
 def _cmd_bench(args) -> int:

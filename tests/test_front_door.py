@@ -1,6 +1,7 @@
 """What a new user meets first: the compilation cache of `jc.render` and the output formats of
 `jaxcuts render -o` (docs/design.md §6)."""
 
+import json
 import os
 import subprocess
 import sys
@@ -15,8 +16,10 @@ from conftest import SCENES
 from jaxcuts._io import OUTPUT_FORMATS, output_format, read_exr, read_pfm, save_result, write_pfm
 
 # A process that renders a tiny scene and reports how many of its compilations the persistent
-# cache answered (JAX's monitoring events), so a test needs no timing.
+# cache answered (JAX's monitoring events) and how many kernels it loaded from, compiled for and
+# wrote to jaxcuts' executable store (`jaxcuts._aot`), so a test needs no timing.
 RENDER_SCRIPT = textwrap.dedent("""
+    import json
     import sys
     import jax
 
@@ -32,7 +35,8 @@ RENDER_SCRIPT = textwrap.dedent("""
                                       width=8, height=6))
     result = jc.render(scene, "exact")
     assert result.image.max() > 0
-    print("cache_hits", len(hits))
+    from jaxcuts._aot import COUNTS
+    print("counts", json.dumps(dict(COUNTS, cache_hits=len(hits))))
 """)
 
 
@@ -44,7 +48,7 @@ def _render_process(tmp_path, **env):
     r = subprocess.run([sys.executable, "-c", RENDER_SCRIPT], capture_output=True, text=True, env=full,
                        timeout=300)
     assert r.returncode == 0, r.stderr
-    return int(r.stdout.split("cache_hits")[-1])
+    return json.loads(r.stdout.split("counts")[-1])
 
 
 def _files(path):
@@ -52,25 +56,30 @@ def _files(path):
 
 
 def test_render_turns_on_the_compilation_cache_and_a_second_process_uses_it(tmp_path):
-    jax_dir = tmp_path / "cache" / "jax"
-    assert _render_process(tmp_path) == 0
-    first = _files(jax_dir)
-    assert first, "the first process left no compiled code in $JAXCUTS_CACHE/jax"
-    assert _render_process(tmp_path) >= 1  # the second process read it back
-    assert _files(jax_dir) == first  # and had nothing new to write
+    jax_dir, store = tmp_path / "cache" / "jax", tmp_path / "cache" / "kernels"
+    first = _render_process(tmp_path)
+    assert first["cache_hits"] == 0 and first["loaded"] == 0
+    assert first["stored"] == first["compiled"] >= 1
+    cached, stored = _files(jax_dir), _files(store)
+    assert len(stored) == first["stored"], "the first process left no kernel in $JAXCUTS_CACHE/kernels"
+    second = _render_process(tmp_path)
+    assert second["loaded"] == first["stored"] and second["compiled"] == 0  # every kernel came back
+    assert (second["cache_hits"] > 0) == bool(cached)  # and whatever else JAX compiled, from its cache
+    assert _files(jax_dir) == cached and _files(store) == stored  # and had nothing new to write
 
 
 @pytest.mark.parametrize("value", ["0", "off"])
 def test_compile_cache_opt_out_leaves_the_cache_untouched(tmp_path, value):
-    assert _render_process(tmp_path, JAXCUTS_COMPILE_CACHE=value) == 0
-    assert _files(tmp_path / "cache" / "jax") == []
+    counts = _render_process(tmp_path, JAXCUTS_COMPILE_CACHE=value)
+    assert counts == dict(cache_hits=0, loaded=0, compiled=0, stored=0)
+    assert _files(tmp_path / "cache" / "jax") == [] and _files(tmp_path / "cache" / "kernels") == []
 
 
 def test_a_users_own_jax_cache_directory_is_kept(tmp_path):
     theirs = tmp_path / "theirs"
     # JAX's own threshold (1 s) would skip the tiny kernel: the user's settings are theirs to choose
     _render_process(tmp_path, JAX_COMPILATION_CACHE_DIR=str(theirs), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    assert _files(tmp_path / "cache" / "jax") == []
+    assert _files(tmp_path / "cache" / "jax") == [] and _files(tmp_path / "cache" / "kernels") == []
     assert _files(theirs), "the user's JAX cache directory was not used"
 
 

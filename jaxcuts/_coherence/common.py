@@ -14,13 +14,12 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._aot import kernel
 from .._cuts import SPLIT_FRACTION
 from .._options import Options, check_float
 from .._radiometry import LUMA, contribution
@@ -239,7 +238,7 @@ def _pack_left(nodes, *companions):
 # Shading with fixed cuts
 # --------------------------------------------------------------------------------------------
 
-@functools.partial(jax.jit)
+@kernel
 def _shade_tile(tarr, node, vis, x, n, wo, albedo, specular, exponent):
     """Radiance ``(T, 3)`` of fixed cuts ``node (T, K)`` (-1 empty) with visibility ``vis``."""
     i = jnp.maximum(node, 0)

@@ -1,0 +1,199 @@
+"""Jitted kernels whose compiled executables persist across processes (docs/design.md §6, "Caches").
+
+JAX's persistent compilation cache saves XLA's compile, but a new process still traces each kernel
+and lowers it to StableHLO to find its cache key: for the search kernels (`_apply`,
+`_evaluate_frontier`) that is 0.2-0.5 s a variant, seconds per render. `kernel` wraps a function
+like ``jax.jit`` and, while jaxcuts' compilation cache is on, stores each compiled variant as a
+serialized executable keyed by what ``jit`` itself dispatches on (the static arguments, and the
+pytree structure, shapes and dtypes of the others). A later process deserializes it in a few
+milliseconds, without tracing.
+
+The store is ``cache_dir()/kernels/<fingerprint>``; the fingerprint hashes the JAX and jaxlib
+versions, the backend, the CPU, ``XLA_FLAGS`` and the source of the jaxcuts package, so any edit
+of the code starts a fresh store (the four most recent are kept). Calls under a JAX transformation
+(tracers among the arguments), static arguments that do not name themselves across processes
+(closures, objects), or the cache off all go through the plain ``jax.jit`` function.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import platform
+import shutil
+import threading
+from pathlib import Path
+
+import jax
+
+from . import _config
+
+#: Fingerprint directories kept beside the current one.
+_KEEP = 4
+
+#: Variants this process loaded from the store, compiled, and wrote to it (for tests and reports).
+COUNTS = {"loaded": 0, "compiled": 0, "stored": 0}
+
+_store_dir: Path | None = None
+_store_checked = False
+
+
+def _fingerprint() -> str:
+    h = hashlib.sha256()
+    import jaxlib
+
+    device = jax.devices()[0]
+    parts = [jax.__version__, jaxlib.__version__, platform.machine(), os.environ.get("XLA_FLAGS", ""),
+             device.client.platform, device.client.platform_version, device.device_kind]
+    # the settings that change what tracing emits
+    parts += [str(getattr(jax.config, name, None)) for name in (
+        "jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion",
+        "jax_default_prng_impl", "jax_threefry_partitionable")]
+    try:  # the host CPU's feature flags: XLA:CPU code is compiled for them
+        with open("/proc/cpuinfo") as f:
+            parts += [line for line in f if line.startswith(("flags", "model name"))][:2]
+    except OSError:
+        pass
+    for p in parts:
+        h.update(p.encode() + b"\0")
+    root = Path(__file__).parent
+    for src in sorted(root.rglob("*.py")):
+        h.update(str(src.relative_to(root)).encode() + b"\0" + src.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def _store() -> Path | None:
+    """This process's store directory, or None while jaxcuts' compilation cache is off."""
+    global _store_dir, _store_checked
+    if _store_checked:
+        return _store_dir
+    if not _config.compilation_cache_enabled():
+        return None  # not decided yet: `render` may still turn the cache on
+    _store_checked = True
+    root = _config.cache_dir() / "kernels"
+    try:
+        path = root / _fingerprint()
+        path.mkdir(parents=True, exist_ok=True)
+        os.utime(path)
+        old = sorted((p for p in root.iterdir() if p.is_dir() and p != path),
+                     key=lambda p: p.stat().st_mtime, reverse=True)
+        for p in old[_KEEP - 1:]:
+            shutil.rmtree(p, ignore_errors=True)
+    except OSError:
+        return None
+    _store_dir = path
+    return path
+
+
+def _portable(value) -> bool:
+    """Whether a static argument means the same in another process: plain values, or a function
+    reachable by its module and qualified name."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return True
+    if isinstance(value, tuple):
+        return all(_portable(v) for v in value)
+    name = getattr(value, "__qualname__", "")
+    return callable(value) and "<" not in name and hasattr(value, "__module__")
+
+
+def _static_key(value):
+    if callable(value) and not isinstance(value, (bool, int, float, str)):
+        return f"{value.__module__}.{value.__qualname__}"
+    return value
+
+
+class Kernel:
+    """``jax.jit(fn, static_argnames=..., donate_argnums=...)`` whose compiled variants are also
+    kept on disk (module docstring). Static arguments are passed by keyword."""
+
+    def __init__(self, fn, static_argnames=(), donate_argnums=()):
+        self.jitted = jax.jit(fn, static_argnames=static_argnames, donate_argnums=donate_argnums)
+        self.name = f"{fn.__module__}.{fn.__qualname__}"
+        self._static = frozenset(static_argnames)
+        self._compiled: dict = {}
+        functools.update_wrapper(self, fn)
+
+    def _cache_size(self) -> int:
+        """Grows whenever a call compiled or loaded a variant (as ``jit``'s `_cache_size` does):
+        `jaxcuts._cuts._Clock` books such calls as compile time."""
+        return len(self._compiled) + self.jitted._cache_size()
+
+    def __call__(self, *args, **kwargs):
+        store = _store()
+        if store is None:
+            return self.jitted(*args, **kwargs)
+        static = tuple(sorted((k, v) for k, v in kwargs.items() if k in self._static))
+        dynamic = {k: v for k, v in kwargs.items() if k not in self._static}
+        leaves, treedef = jax.tree_util.tree_flatten((args, dynamic))
+        avals = tuple((x.shape, x.dtype, getattr(x, "weak_type", False)) if hasattr(x, "dtype") else type(x)
+                      for x in leaves)
+        key = (treedef, avals, static)
+        compiled = self._compiled.get(key)
+        if compiled is None:
+            if any(isinstance(x, jax.core.Tracer) for x in leaves) or not all(_portable(v) for _, v in static):
+                return self.jitted(*args, **kwargs)
+            compiled = self._compiled[key] = self._load_or_compile(store, key, args, kwargs)
+        return compiled(*args, **dynamic)
+
+    def _load_or_compile(self, store: Path, key, args, kwargs):
+        from jax.experimental import serialize_executable as se
+
+        treedef, avals, static = key
+        digest = hashlib.sha256(repr((self.name, str(treedef), [str(a) for a in avals],
+                                      [(k, _static_key(v)) for k, v in static])).encode())
+        path = store / f"{self.name}-{digest.hexdigest()[:24]}.bin"
+        if path.exists():
+            try:
+                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+                compiled = se.deserialize_and_load(payload, in_tree, out_tree)
+                COUNTS["loaded"] += 1
+                return compiled
+            except Exception:  # noqa: BLE001 - a truncated or foreign file: compile it again
+                pass
+        compiled, fresh = _compile_fresh(self.jitted.lower(*args, **kwargs))
+        COUNTS["compiled"] += 1
+        if not fresh:
+            return compiled
+        try:
+            blob = pickle.dumps(se.serialize(compiled))
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_bytes(blob)
+            os.replace(tmp, path)
+            COUNTS["stored"] += 1
+        except (OSError, ValueError, NotImplementedError, pickle.PicklingError):
+            pass  # an executable that cannot be serialized still runs
+        return compiled
+
+
+_compile_lock = threading.Lock()
+
+
+def _compile_fresh(lowered):
+    """``lowered.compile()`` with JAX's persistent cache bypassed, and whether that worked:
+    ``(compiled, fresh)``. An XLA:CPU executable that JAX loaded from its cache serializes
+    without its object code (running the copy fails with "Function ... not found"), so only a
+    fresh compile may enter the store. Without the private switch (another JAX version) the
+    result is used but not stored."""
+    try:
+        from jax._src import compilation_cache as cc
+
+        cc.is_cache_used(jax.devices()[0].client)
+        cc._cache_used  # noqa: B018 - the switch must exist
+    except (ImportError, AttributeError):
+        return lowered.compile(), False
+    with _compile_lock:
+        used = cc._cache_used
+        cc._cache_used = False
+        try:
+            return lowered.compile(), True
+        finally:
+            cc._cache_used = used
+
+
+def kernel(fn=None, *, static_argnames=(), donate_argnums=()):
+    """Decorator form of `Kernel`: ``@kernel`` or ``@kernel(static_argnames=(...))``."""
+    if fn is None:
+        return functools.partial(kernel, static_argnames=static_argnames, donate_argnums=donate_argnums)
+    return Kernel(fn, static_argnames=static_argnames, donate_argnums=donate_argnums)

@@ -1,0 +1,102 @@
+"""`jaxcuts bench compile`: what compilation adds to a render, per scene and method.
+
+Each measurement is a fresh Python process that imports jax and jaxcuts, loads the scene, then
+renders it twice and reports ``cold - warm``: the first render's extra seconds (tracing, XLA and
+numba compilation or loading their caches, first-call set-up). Each (scene, method) gets a new,
+empty cache directory (``$JAXCUTS_CACHE``: JAX's cache, the kernels' executables, numba's):
+
+- ``first run``: the first process, with empty caches;
+- ``second process``: the same render again in a new process, after the first one filled them.
+
+Imports and scene loading are outside both numbers. One process at a time; ``--threads`` sets
+``JAXCUTS_THREADS`` for them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+from ._common import markdown_table, parser, scene_path, write_results
+
+_SCRIPT = textwrap.dedent("""
+    import json, sys, time
+    import jax, numba  # imports are not compilation
+    import jaxcuts as jc
+    from jaxcuts._aot import COUNTS
+    path, method, width, height = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    scene = jc.load_scene(path, width=width, height=height)
+    t0 = time.perf_counter(); jc.render(scene, method, progress=False)
+    t1 = time.perf_counter(); jc.render(scene, method, progress=False)
+    t2 = time.perf_counter()
+    print("RESULT " + json.dumps(dict(cold=t1 - t0, warm=t2 - t1, **COUNTS)))
+""")
+
+#: What the cache directory holds of compiled code (docs/design.md §6, "Caches").
+_COMPILED = ("jax", "kernels", "numba")
+
+COLUMNS = [("scene", "scene", ""), ("size", "size", ""), ("method", "method", ""),
+           ("first_s", "first run: cold - warm s", ".1f"), ("second_s", "second process: cold - warm s", ".2f"),
+           ("warm_s", "warm render s", ".2f"), ("kernels", "kernels loaded", "d")]
+
+
+def _empty_cache(path: Path) -> str:
+    """`path` as a cache directory without compiled code: the fetched assets and generated scenes
+    of the user's cache are linked in, so that a scene need not be fetched again."""
+    from .._config import cache_dir
+
+    if cache_dir().is_dir():
+        for entry in cache_dir().iterdir():
+            if entry.name not in _COMPILED:
+                (path / entry.name).symlink_to(entry.resolve())
+    return str(path)
+
+
+def _process(path, method, width, height, env) -> dict:
+    r = subprocess.run([sys.executable, "-c", _SCRIPT, str(path), method, str(width), str(height)],
+                       capture_output=True, text=True, env=env)
+    if r.returncode != 0:
+        raise SystemExit(f"jaxcuts bench compile: {method} on {path} failed: "
+                         f"{(r.stderr.strip().splitlines() or ['?'])[-1]}")
+    return json.loads(r.stdout.rsplit("RESULT ", 1)[1])
+
+
+def main(argv=None) -> int:
+    p = parser("compile", __doc__.splitlines()[0])
+    p.set_defaults(scenes=["study"])
+    p.add_argument("--methods", nargs="+", default=["lightcuts", "spatial"])
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--threads", type=int, help="JAXCUTS_THREADS for the processes")
+    args = p.parse_args(argv)
+    rows = []
+    for name in args.scenes:
+        path = scene_path(name)
+        for method in args.methods:
+            with tempfile.TemporaryDirectory(prefix="jaxcuts-compile-") as cache:
+                env = {k: v for k, v in os.environ.items()
+                       if k not in ("NUMBA_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR", "JAXCUTS_COMPILE_CACHE")}
+                env["JAXCUTS_CACHE"] = _empty_cache(Path(cache))
+                if args.threads:
+                    env["JAXCUTS_THREADS"] = str(args.threads)
+                first = _process(path, method, args.width, args.height, env)
+                second = _process(path, method, args.width, args.height, env)
+                rows.append(dict(scene=name, size=f"{args.width}x{args.height}", method=method,
+                                 first_s=first["cold"] - first["warm"],
+                                 second_s=second["cold"] - second["warm"], warm_s=second["warm"],
+                                 kernels=second["loaded"], first=first, second=second))
+                print(f"  {name} {method}: first run +{rows[-1]['first_s']:.1f} s, "
+                      f"second process +{rows[-1]['second_s']:.2f} s", flush=True)
+    print()
+    print(markdown_table(rows, COLUMNS))
+    write_results(args.out, dict(benchmark="compile", rows=rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
