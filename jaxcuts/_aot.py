@@ -9,10 +9,11 @@ pytree structure, shapes and dtypes of the others). A later process deserializes
 milliseconds, without tracing.
 
 The store is ``cache_dir()/kernels/<fingerprint>``; the fingerprint hashes the JAX and jaxlib
-versions, the backend, the CPU, ``XLA_FLAGS`` and the source of the jaxcuts package, so any edit
-of the code starts a fresh store (the four most recent are kept). Calls under a JAX transformation
-(tracers among the arguments), static arguments that do not name themselves across processes
-(closures, objects), or the cache off all go through the plain ``jax.jit`` function.
+versions, the backend, the CPU, ``XLA_FLAGS``, the settings that change tracing, and the source
+of the jaxcuts package (less the command line, benchmarks and sweeps, which no kernel traces), so
+an edit of the code starts a fresh store (the four most recent are kept). Calls under a JAX
+transformation (tracers among the arguments), static arguments that do not name themselves across
+processes (closures, objects), or the cache off all go through the plain ``jax.jit`` function.
 """
 
 from __future__ import annotations
@@ -35,6 +36,10 @@ _KEEP = 4
 
 #: Variants this process loaded from the store, compiled, and wrote to it (for tests and reports).
 COUNTS = {"loaded": 0, "compiled": 0, "stored": 0}
+
+#: Parts of the package that no kernel traces (the command line, benchmarks, sweeps): editing
+#: them keeps the store.
+_UNTRACED = ("bench", "_batch", "cli.py", "__main__.py")
 
 _store_dir: Path | None = None
 _store_checked = False
@@ -60,7 +65,9 @@ def _fingerprint() -> str:
         h.update(p.encode() + b"\0")
     root = Path(__file__).parent
     for src in sorted(root.rglob("*.py")):
-        h.update(str(src.relative_to(root)).encode() + b"\0" + src.read_bytes())
+        rel = src.relative_to(root)
+        if rel.parts[0] not in _UNTRACED:
+            h.update(str(rel).encode() + b"\0" + src.read_bytes())
     return h.hexdigest()[:20]
 
 
