@@ -547,7 +547,7 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
         sl = slice(bounds[i], bounds[i + 1])
         sub = _PointRows(*(np.asarray(getattr(points, f))[sl] for f in ("position", "normal", "wo", "material")))
         return search_points(tree, lights, sub, materials, visibility_fn,
-                             initial_frontier=None if initial_frontier is None else np.asarray(initial_frontier)[sl],
+                             initial_frontier=_frontier_rows(initial_frontier, sl),
                              point_extra=None if point_extra is None else np.asarray(point_extra)[sl],
                              progress=progress and i == 0, **kwargs)
 
@@ -556,6 +556,21 @@ def search(tree, lights, points, materials, visibility_fn: Callable, *, error_ra
         results = list(pool.map(run, range(parts)))
     wall = time.perf_counter() - t0
     return _merge_results(results, wall)
+
+
+def _frontier_rows(initial_frontier, sl: slice):
+    """The rows `sl` of an `initial_frontier` (None, an array, or a list of arrays in point order)."""
+    if initial_frontier is None:
+        return None
+    if not isinstance(initial_frontier, (list, tuple)):
+        return np.asarray(initial_frontier)[sl]
+    out, c0 = [], 0
+    for f in initial_frontier:
+        a, b = max(sl.start - c0, 0), min(sl.stop - c0, len(f))
+        if a < b:
+            out.append(np.asarray(f)[a:b])
+        c0 += len(f)
+    return out
 
 
 class _PointRows(NamedTuple):
@@ -609,7 +624,10 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
       or ``max_cut`` nodes.
     - `initial_frontier`: int array ``(n, k)`` of node ids, padded with -1, forming a valid cut per
       point (default: the roots). Its nodes are evaluated at each point (they count as search steps,
-      their representatives as shadow rays) and refined from there (docs/design.md §4).
+      their representatives as shadow rays) and refined from there (docs/design.md §4). A list of
+      such arrays, whose rows in turn are the points', gives each group its own width: one call
+      whose narrow groups' points start in small pools, the wider groups joining them at their
+      own capacity (`_rounds`), instead of one call per width.
     - `bound_fn(pt: PointData, nd: NodeData) -> bound`: replaces the per-(point, node) bound
       (JAX, broadcasting, luminance; pass a module-level function so that it is not recompiled);
       `pt.extra` holds the rows of `point_extra` (an array ``(n, ...)``).
@@ -633,17 +651,10 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
     pts = _point_attributes(points, materials)
     npts = len(pts[0])
     extra = _point_extra(point_extra, npts)
-    if initial_frontier is None:
-        roots = np.asarray(tree.roots, np.int32)
-        frontier_all = None
-        k0 = len(roots)
-    else:
-        frontier_all = np.asarray(initial_frontier, np.int32)
-        if frontier_all.ndim != 2 or frontier_all.shape[0] != npts:
-            raise ValueError(f"initial_frontier: expected shape ({npts}, k), got {frontier_all.shape}")
-        k0 = frontier_all.shape[1]
-    kpad = _pow2(max(k0, 1))
-    caps = _capacities(kpad, int(max_cut))
+    groups = _frontier_groups(tree, initial_frontier, npts)
+    if count_unsplit and len(groups) > 1:
+        raise ValueError("count_unsplit: needs one initial frontier, not a list")
+    caps = sorted(set().union(*(_capacities(_pow2(g.shape[1]), int(max_cut)) for _, g in groups)))
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -652,17 +663,15 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                 split_fraction, bound_fn, use_visibility, return_cut, bar)
     if count_unsplit:
         s.unsplit = np.zeros(npts, np.int32)
-    chunk = max(1024, CHUNK_SLOTS // kpad)
-    for c0 in range(0, npts, chunk):
-        c1 = min(npts, c0 + chunk)
-        raw = np.broadcast_to(roots[None, :], (c1 - c0, k0)) if frontier_all is None \
-            else frontier_all[c0:c1]
-        q = [_initial_batch(s, raw, c0, kpad)]
+    for rnd in _rounds(groups, int(max_cut)):
+        q: list[_Batch] = []
         for li, cap in enumerate(caps):  # the capacity levels
-            if not q:
-                break
-            q = _level(s, q, cap, li == len(caps) - 1)
-        assert not q, "points left over after the last capacity level"
+            if cap in rnd:  # a group's chunk starts here, after the narrower ones' overflow
+                c0, raw = rnd.pop(cap)
+                q.append(_initial_batch(s, raw, c0, _pow2(raw.shape[1])))
+            if q:
+                q = _level(s, q, cap, li == len(caps) - 1)
+        assert not q and not rnd, "points left over after the last capacity level"
     if bar is not None:
         bar.close()
     t0 = time.perf_counter()
@@ -677,6 +686,43 @@ def search_points(tree, lights, points, materials, visibility_fn: Callable, *, e
                  capacities=",".join(map(str, caps)))
     return CutResult(s.radiance, s.cut_size, s.steps, s.rays, s.error_bound, cut, stats,
                      cut_visible=cut_visible, unsplit=s.unsplit, cut_bound=cut_bound)
+
+
+def _frontier_groups(tree, initial_frontier, npts: int) -> list[tuple[int, np.ndarray]]:
+    """`search_points`' `initial_frontier` as ``(first point, rows (n, k))`` groups in point order:
+    the roots, one array, or a list of arrays (each its own width)."""
+    if initial_frontier is None:
+        roots = np.asarray(tree.roots, np.int32)
+        return [(0, np.broadcast_to(roots[None, :], (npts, len(roots))))]
+    parts = initial_frontier if isinstance(initial_frontier, (list, tuple)) else [initial_frontier]
+    groups, c0 = [], 0
+    for f in parts:
+        f = np.asarray(f, np.int32)
+        if f.ndim != 2:
+            raise ValueError(f"initial_frontier: expected (n, k) arrays, got shape {f.shape}")
+        groups.append((c0, f))
+        c0 += len(f)
+    if c0 != npts:
+        raise ValueError(f"initial_frontier: expected {npts} rows in all, got {c0}")
+    return [g for g in groups if len(g[1])]
+
+
+def _rounds(groups, max_cut: int):
+    """The chunks of points that share one series of capacity levels: per round at most one
+    chunk (``CHUNK_SLOTS`` frontier slots, at least 1,024 points) of each starting capacity, as
+    ``{first capacity: (first point, rows)}``. A narrow group's points start at a small capacity
+    and a wide group's join them at its own, so that the passes from there on are shared:
+    separate calls would each pay every pass's fixed cost."""
+    pending: dict[int, list] = {}
+    for g0, rows in groups:
+        kpad = _pow2(max(rows.shape[1], 1))
+        chunk = max(1024, CHUNK_SLOTS // kpad)
+        first = _capacities(kpad, max_cut)[0]
+        pending.setdefault(first, []).extend(
+            (g0 + a, rows[a:a + chunk]) for a in range(0, len(rows), chunk))
+    while pending:
+        yield {cap: todo.pop(0) for cap, todo in pending.items()}
+        pending = {cap: todo for cap, todo in pending.items() if todo}
 
 
 def _point_attributes(points, materials) -> tuple:

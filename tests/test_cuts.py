@@ -177,6 +177,37 @@ def test_initial_frontier_and_no_visibility(scene):
     assert np.all(jc.luminance(u.radiance) >= jc.luminance(b.radiance) * 0.9)  # unshadowed >= shadowed
 
 
+def test_a_list_of_frontiers_is_one_call_with_the_same_cuts(scene):
+    """Groups of different widths in one call (their points share the passes from the wider
+    group's first capacity on) give bit for bit the cuts of one call per group."""
+    tree = tree_for(scene, 0)
+    tracer = tracer_for(scene)
+    pts = _sample_points(scene, 40, seed=2)
+
+    def vis(x, n, li):
+        return tracer.visible(x, n, scene.lights, li)
+
+    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    narrow = np.tile(kids[None], (20, 1))
+    wide = search(tree, scene.lights, pts.subset(np.arange(20, 40)), scene.material_table, vis,
+                  max_cut=40, return_cut="nodes").cut  # (20, 40): its first pool is wider
+    one = search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=[narrow, wide],
+                 return_cut=True)
+    parts = [search(tree, scene.lights, pts.subset(np.arange(a, a + 20)), scene.material_table, vis,
+                    initial_frontier=f, return_cut=True) for a, f in ((0, narrow), (20, wide))]
+    for name in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
+        np.testing.assert_array_equal(getattr(one, name), np.concatenate([getattr(r, name) for r in parts]))
+    for a, r in zip((0, 20), parts):
+        np.testing.assert_array_equal(one.cut[a:a + 20, :r.cut.shape[1]], r.cut)
+    assert one.stats["passes"] < sum(r.stats["passes"] for r in parts)
+    from jaxcuts._cuts import _frontier_rows
+
+    rows = _frontier_rows([narrow, wide], slice(15, 25))
+    assert [len(r) for r in rows] == [5, 5] and rows[1].shape[1] == wide.shape[1]
+    with pytest.raises(ValueError, match="expected 40 rows"):
+        search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=[narrow])
+
+
 @pytest.mark.skipif(not os.path.exists(os.path.join(SCENES, "cornell.toml")),
                     reason="scenes/cornell.toml not present")
 def test_cornell_against_exact():

@@ -53,31 +53,26 @@ def _parse_waves(waves) -> tuple[int, ...]:
 
 
 def _width_groups(size: np.ndarray, max_cut: int) -> list[tuple[int, np.ndarray]]:
-    """The search calls of one wave: ``(width, positions)`` per call, from the start cuts' sizes.
+    """The frontier groups of one wave: ``(width, positions)`` per group, from the start cuts'
+    sizes, the narrowest first.
 
-    A call pads its start rows to one width (a power of two, at least 8), and every call is its
-    own series of passes, whose fixed cost (kernel dispatch, selection, an Embree batch: about
-    3 ms, `jaxcuts._tune.COST_MODEL`) is paid per pass whatever the points in it. So neighbouring
-    groups by width are merged, the narrower padded to the wider, while their points fit in one
-    pool of the wider capacity: without a queue the merged call takes the passes of its longest
-    search, not their sum. Beyond a pool a merge costs more than it saves (the wider pool holds
-    fewer rows): on the conference room at 160x120 (one core) the small clusters' 4,668 points
-    merged with 2,951 samples into one 512-slot pool took 2.17 s, in their own calls 1.83 s.
+    A group pads its start rows to one width (a power of two, at least 8). The search runs its
+    points in pools of growing capacity (`jaxcuts._cuts._capacities`, from twice the width), and
+    one call takes every group: a wider group's points join the narrower ones' at its own first
+    capacity, so the passes from there on are shared (`jaxcuts._cuts._rounds`). Widths whose
+    first capacity is the same would start in separate series of passes, so they are one group,
+    padded to the widest (padding costs the frontier's memory, not its work: empty slots are not
+    evaluated).
     """
-    from .._cuts import POOL_SLOTS, _capacities
+    from .._cuts import _capacities
 
     width = np.maximum(8, 1 << np.ceil(np.log2(np.maximum(size, 1))).astype(np.int64))
-    groups: list[tuple[int, np.ndarray]] = []
+    groups: dict[int, tuple[int, list]] = {}
     for wdt in np.unique(width):
-        sel = np.nonzero(width == wdt)[0]
-        if groups:
-            _, sel0 = groups[-1]
-            rows = POOL_SLOTS // _capacities(int(wdt), max_cut)[0]  # the search's first pool
-            if len(sel0) + len(sel) <= rows:
-                groups[-1] = (int(wdt), np.concatenate([sel0, sel]))
-                continue
-        groups.append((int(wdt), sel))
-    return groups
+        first = _capacities(int(wdt), max_cut)[0]
+        _, sels = groups.get(first, (0, []))
+        groups[first] = (int(wdt), sels + [np.nonzero(width == wdt)[0]])
+    return [(wdt, np.concatenate(sels)) for wdt, sels in groups.values()]
 
 
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
@@ -87,10 +82,10 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     `over_split`: count both over-splits (`over_split_counts`).
 
     Points are grouped by the width of their frontier (powers of two, `_width_groups`) so that
-    the frontiers of a call are not padded to the widest cut of the image. The groups (a large one split in parts)
-    are independent `search` calls of one thread each, run concurrently on
-    `jaxcuts._embree.num_threads` threads, the largest first: a group too small for the search's
-    own split would otherwise leave a core idle. A point's cut depends on no other point, so the
+    the frontiers are not padded to the widest cut of the image, and the groups share one `search`
+    call (`_search_calls`: a list of frontiers, one per width). The calls (parts of bounded memory,
+    or one per thread) run concurrently on `jaxcuts._embree.num_threads` threads, the largest
+    first: a call too small for the search's own split would otherwise leave a core idle. A point's cut depends on no other point, so the
     result does not depend on the threads. Returns per-point arrays for `idx`.
     """
     from .._cuts import search, tree_arrays
@@ -108,16 +103,19 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     tasks = _search_calls(cuts.size[cid], threads, max_cut)
 
     def one(task):
-        wdt, sel = task
-        # only the group's `wdt` columns are gathered (a row holds at most `wdt` nodes,
+        sel = np.concatenate([g for _, g in task])
+        # only each group's `wdt` columns are gathered (a row holds at most `wdt` nodes,
         # packed to the left): a gather of the full width (up to `max_cut`) was 5.7 % of a
         # warm temple render at 640x480
-        rows = cuts.cut[:, :wdt][cid[sel]]
-        if rows.shape[1] < wdt:
-            rows = np.pad(rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+        starts = []
+        for wdt, g in task:
+            rows = cuts.cut[:, :wdt][cid[g]]
+            if rows.shape[1] < wdt:
+                rows = np.pad(rows, ((0, 0), (0, wdt - rows.shape[1])), constant_values=-1)
+            starts.append(rows)
         pts = points.subset(idx[sel])
         res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
-                     max_cut=max_cut, initial_frontier=rows, split_fraction=split_fraction,
+                     max_cut=max_cut, initial_frontier=starts, split_fraction=split_fraction,
                      return_cut=return_cut or ("nodes" if over_split else False),
                      progress=progress, threads=1)
         for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
@@ -125,10 +123,15 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
         t_over = 0.0
         if over_split:
             t0 = time.perf_counter()
-            paper, every = over_split_counts(tree, lights, pts, materials, res.cut, res.radiance,
-                                             error_ratio, start=rows, every=True)
-            out["over_split"][sel] = paper
-            out["over_split_all"][sel] = every
+            a = 0
+            for (_, g), rows in zip(task, starts):
+                b = a + len(g)
+                paper, every = over_split_counts(tree, lights, points.subset(idx[g]), materials,
+                                                 res.cut[a:b], res.radiance[a:b], error_ratio,
+                                                 start=rows, every=True)
+                out["over_split"][g] = paper
+                out["over_split_all"][g] = every
+                a = b
             t_over = time.perf_counter() - t0
         part = (idx[sel], res.cut, res.cut_bound) if return_cut else None
         return res.stats, t_over, part
@@ -146,22 +149,37 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     return out, [part for _, _, part in done if part is not None]
 
 
-def _search_calls(size: np.ndarray, threads: int, max_cut: int) -> list[tuple[int, np.ndarray]]:
-    """The search calls of a wave, ``(width, positions)`` each, the largest first: the width
-    groups of the start cuts' sizes (`_width_groups`), each cut in parts of bounded memory and,
-    with several threads, in a part per thread where the group is large enough."""
+def _search_calls(size: np.ndarray, threads: int, max_cut: int) -> list[list[tuple[int, np.ndarray]]]:
+    """The search calls of a wave, the largest first, each a list of ``(width, positions)``
+    groups (`_width_groups` of the start cuts' sizes), which one `search` takes as one series of
+    passes (`jaxcuts._cuts._rounds`). Each call holds at most 2^23 frontier slots (at least 4,096
+    points) and, with several threads, the calls are cut in a part per thread where they are large
+    enough, each part a share of every group."""
     from .._cuts import PARALLEL_MIN_POINTS
 
-    tasks = []
+    calls: list[list] = [[]]
+    slots = 0
     for wdt, group_sel in _width_groups(size, max_cut):
         # bounded memory: the final cuts and the over-split count hold (points, max cut) arrays
-        # (int64 temporaries), so a call takes at most 2^23 frontier slots' worth of points
+        # (int64 temporaries)
         step = max(4096, (1 << 23) // int(wdt))
-        if threads > 1:  # parts for every thread where the group is large enough
-            parts = max(1, min(threads, len(group_sel) // PARALLEL_MIN_POINTS))
-            step = min(step, -(-len(group_sel) // parts))
-        tasks += [(int(wdt), group_sel[a:a + step]) for a in range(0, len(group_sel), step)]
-    tasks.sort(key=lambda t: -len(t[1]) * t[0])  # the largest first
+        for a in range(0, len(group_sel), step):
+            piece = group_sel[a:a + step]
+            if calls[-1] and slots + len(piece) * int(wdt) > max(1 << 23, 4096 * int(wdt)):
+                calls.append([])
+                slots = 0
+            calls[-1].append((int(wdt), piece))
+            slots += len(piece) * int(wdt)
+    tasks = []
+    for call in calls:
+        n = sum(len(g) for _, g in call)
+        parts = max(1, min(threads, n // PARALLEL_MIN_POINTS)) if threads > 1 else 1
+        for j in range(parts):
+            task = [(wdt, np.array_split(g, parts)[j]) for wdt, g in call]
+            task = [(wdt, g) for wdt, g in task if len(g)]
+            if task:
+                tasks.append(task)
+    tasks.sort(key=lambda t: -sum(len(g) * wdt for wdt, g in t))  # the largest first
     return tasks
 
 

@@ -1,8 +1,9 @@
 """`jaxcuts bench compile`: what compilation adds to a render, per scene and method.
 
 Each measurement is a fresh Python process that imports jax and jaxcuts, loads the scene, then
-renders it twice and reports ``cold - warm``: the first render's extra seconds (tracing, XLA and
-numba compilation or loading their caches, first-call set-up). Each (scene, method) gets a new,
+renders it ``1 + --repeats`` times and reports ``cold - warm``, the first render's time less the
+median of the others: its extra seconds (tracing, XLA and numba compilation or loading their
+caches, first-call set-up). Each (scene, method) gets a new,
 empty cache directory (``$JAXCUTS_CACHE``: JAX's cache, the kernels' executables, numba's):
 
 - ``first run``: the first process, with empty caches;
@@ -29,12 +30,14 @@ _SCRIPT = textwrap.dedent("""
     import jax, numba  # imports are not compilation
     import jaxcuts as jc
     from jaxcuts._aot import COUNTS
-    path, method, width, height = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    path, method, width, height, repeats = sys.argv[1], sys.argv[2], *map(int, sys.argv[3:6])
     scene = jc.load_scene(path, width=width, height=height)
-    t0 = time.perf_counter(); jc.render(scene, method, progress=False)
-    t1 = time.perf_counter(); jc.render(scene, method, progress=False)
-    t2 = time.perf_counter()
-    print("RESULT " + json.dumps(dict(cold=t1 - t0, warm=t2 - t1, **COUNTS)))
+    times = []
+    for _ in range(1 + repeats):
+        t0 = time.perf_counter(); jc.render(scene, method, progress=False)
+        times.append(time.perf_counter() - t0)
+    warm = sorted(times[1:])[len(times[1:]) // 2]
+    print("RESULT " + json.dumps(dict(cold=times[0], warm=warm, times=times, **COUNTS)))
 """)
 
 #: What the cache directory holds of compiled code (docs/design.md §6, "Caches").
@@ -42,7 +45,7 @@ _COMPILED = ("jax", "kernels", "numba")
 
 COLUMNS = [("scene", "scene", ""), ("size", "size", ""), ("method", "method", ""),
            ("first_s", "first run: cold - warm s", ".1f"), ("second_s", "second process: cold - warm s", ".2f"),
-           ("warm_s", "warm render s", ".2f"), ("kernels", "kernels loaded", "d")]
+           ("warm_s", "warm render s (median)", ".2f"), ("kernels", "kernels loaded", "d")]
 
 
 def _empty_cache(path: Path) -> str:
@@ -57,8 +60,8 @@ def _empty_cache(path: Path) -> str:
     return str(path)
 
 
-def _process(path, method, width, height, env) -> dict:
-    r = subprocess.run([sys.executable, "-c", _SCRIPT, str(path), method, str(width), str(height)],
+def _process(path, method, width, height, repeats, env) -> dict:
+    r = subprocess.run([sys.executable, "-c", _SCRIPT, str(path), method, str(width), str(height), str(repeats)],
                        capture_output=True, text=True, env=env)
     if r.returncode != 0:
         raise SystemExit(f"jaxcuts bench compile: {method} on {path} failed: "
@@ -72,6 +75,7 @@ def main(argv=None) -> int:
     p.add_argument("--methods", nargs="+", default=["lightcuts", "spatial"])
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
+    p.add_argument("--repeats", type=int, default=3, help="warm renders per process (their median is 'warm')")
     p.add_argument("--threads", type=int, help="JAXCUTS_THREADS for the processes")
     args = p.parse_args(argv)
     rows = []
@@ -84,8 +88,8 @@ def main(argv=None) -> int:
                 env["JAXCUTS_CACHE"] = _empty_cache(Path(cache))
                 if args.threads:
                     env["JAXCUTS_THREADS"] = str(args.threads)
-                first = _process(path, method, args.width, args.height, env)
-                second = _process(path, method, args.width, args.height, env)
+                first = _process(path, method, args.width, args.height, args.repeats, env)
+                second = _process(path, method, args.width, args.height, args.repeats, env)
                 rows.append(dict(scene=name, size=f"{args.width}x{args.height}", method=method,
                                  first_s=first["cold"] - first["warm"],
                                  second_s=second["cold"] - second["warm"], warm_s=second["warm"],
