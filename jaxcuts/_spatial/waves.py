@@ -85,8 +85,9 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
     the frontiers are not padded to the widest cut of the image, and the groups share one `search`
     call (`_search_calls`: a list of frontiers, one per width). The calls (parts of bounded memory,
     or one per thread) run concurrently on `jaxcuts._embree.num_threads` threads, the largest
-    first: a call too small for the search's own split would otherwise leave a core idle. A point's cut depends on no other point, so the
-    result does not depend on the threads. Returns per-point arrays for `idx`.
+    first: a call too small for the search's own split would otherwise leave a core idle. A
+    point's cut depends on no other point, so the result does not depend on the threads.
+    Returns per-point arrays for `idx`.
     """
     from .._cuts import search, tree_arrays
     from .._embree import num_threads
