@@ -34,8 +34,9 @@ from . import _config
 #: Fingerprint directories kept beside the current one.
 _KEEP = 4
 
-#: Variants this process loaded from the store, compiled, and wrote to it (for tests and reports).
-COUNTS = {"loaded": 0, "compiled": 0, "stored": 0}
+#: Variants this process loaded from the store, compiled, wrote to it, and loaded but found not
+#: to run (for tests and reports).
+COUNTS = {"loaded": 0, "compiled": 0, "stored": 0, "rejected": 0}
 
 #: Parts of the package that no kernel traces (the command line, benchmarks, sweeps): editing
 #: them keeps the store.
@@ -119,6 +120,7 @@ class Kernel:
         self.jitted = jax.jit(fn, static_argnames=static_argnames, donate_argnums=donate_argnums)
         self.name = f"{fn.__module__}.{fn.__qualname__}"
         self._static = frozenset(static_argnames)
+        self._donate = tuple(donate_argnums)
         self._compiled: dict = {}
         functools.update_wrapper(self, fn)
 
@@ -138,34 +140,47 @@ class Kernel:
                       for x in leaves)
         key = (treedef, avals, static)
         compiled = self._compiled.get(key)
-        if compiled is None:
-            if any(isinstance(x, jax.core.Tracer) for x in leaves) or not all(_portable(v) for _, v in static):
-                return self.jitted(*args, **kwargs)
-            compiled = self._compiled[key] = self._load_or_compile(store, key, args, kwargs)
+        if compiled is not None:
+            return compiled(*args, **dynamic)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves) or not all(_portable(v) for _, v in static):
+            return self.jitted(*args, **kwargs)
+        with _compile_lock:  # one compile per variant, whichever thread asks first
+            compiled = self._compiled.get(key)
+            if compiled is not None:
+                return compiled(*args, **dynamic)
+            path = store / f"{self.name}-{_digest(self.name, key)}.bin"
+            loaded = _load(path)
+            if loaded is not None:
+                out = self._first_call(loaded, path, args, dynamic)
+                if out is not None:
+                    self._compiled[key] = loaded
+                    return out
+            self._compiled[key] = compiled = self._compile_and_store(path, args, kwargs)
         return compiled(*args, **dynamic)
 
-    def _load_or_compile(self, store: Path, key, args, kwargs):
+    def _first_call(self, loaded, path: Path, args, dynamic):
+        """Run a loaded executable once, to completion, on copies of the donated arguments:
+        its result, or None (and the file removed) when it does not run, so that a bad file
+        costs a compile, never a render."""
+        copy = functools.partial(jax.tree_util.tree_map, lambda x: jax.numpy.array(x, copy=True))
+        trial = tuple(copy(a) if i in self._donate else a for i, a in enumerate(args))
+        try:
+            return jax.block_until_ready(loaded(*trial, **dynamic))
+        except Exception:  # noqa: BLE001 - e.g. "Function ... not found": compile it again
+            COUNTS["rejected"] += 1
+            path.unlink(missing_ok=True)
+            return None
+
+    def _compile_and_store(self, path: Path, args, kwargs):
         from jax.experimental import serialize_executable as se
 
-        treedef, avals, static = key
-        digest = hashlib.sha256(repr((self.name, str(treedef), [str(a) for a in avals],
-                                      [(k, _static_key(v)) for k, v in static])).encode())
-        path = store / f"{self.name}-{digest.hexdigest()[:24]}.bin"
-        if path.exists():
-            try:
-                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-                compiled = se.deserialize_and_load(payload, in_tree, out_tree)
-                COUNTS["loaded"] += 1
-                return compiled
-            except Exception:  # noqa: BLE001 - a truncated or foreign file: compile it again
-                pass
         compiled, fresh = _compile_fresh(self.jitted.lower(*args, **kwargs))
         COUNTS["compiled"] += 1
         if not fresh:
             return compiled
         try:
             blob = pickle.dumps(se.serialize(compiled))
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp = path.with_suffix(f".tmp{os.getpid()}-{threading.get_ident()}")
             tmp.write_bytes(blob)
             os.replace(tmp, path)
             COUNTS["stored"] += 1
@@ -174,7 +189,28 @@ class Kernel:
         return compiled
 
 
-_compile_lock = threading.Lock()
+def _digest(name: str, key) -> str:
+    treedef, avals, static = key
+    return hashlib.sha256(repr((name, str(treedef), [str(a) for a in avals],
+                                [(k, _static_key(v)) for k, v in static])).encode()).hexdigest()[:24]
+
+
+def _load(path: Path):
+    """The executable stored at `path`, or None (missing, truncated, foreign)."""
+    from jax.experimental import serialize_executable as se
+
+    if not path.exists():
+        return None
+    try:
+        payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+        compiled = se.deserialize_and_load(payload, in_tree, out_tree)
+    except Exception:  # noqa: BLE001 - compile it again
+        return None
+    COUNTS["loaded"] += 1
+    return compiled
+
+
+_compile_lock = threading.RLock()
 
 
 def _compile_fresh(lowered):
@@ -190,7 +226,7 @@ def _compile_fresh(lowered):
         cc._cache_used  # noqa: B018 - the switch must exist
     except (ImportError, AttributeError):
         return lowered.compile(), False
-    with _compile_lock:
+    with _compile_lock:  # reentrant: `Kernel.__call__` holds it too
         used = cc._cache_used
         cc._cache_used = False
         try:

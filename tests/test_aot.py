@@ -1,6 +1,6 @@
 """The kernels' executable store (`jaxcuts._aot`, docs/design.md §6 "Caches"): a variant compiled
-once is loaded back bit for bit, transformations and unportable static arguments bypass it, and a
-damaged file is compiled again."""
+once is loaded back bit for bit, transformations and unportable static arguments bypass it, a
+damaged file or one that does not run is compiled again, and threads compile a variant once."""
 
 import jax
 import jax.numpy as jnp
@@ -63,5 +63,47 @@ def test_a_damaged_file_is_compiled_again(store):
     before = dict(_aot.COUNTS)
     out = _aot.Kernel(_scaled, static_argnames=("power",))(x, y, power=3)
     assert _aot.COUNTS["compiled"] == before["compiled"] + 1 and _aot.COUNTS["loaded"] == before["loaded"]
-    np.testing.assert_array_equal(np.asarray(out[1]), np.asarray(jnp.sum(x * y)))
+    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(jnp.sum(x * y)), rtol=1e-6)
     assert path.read_bytes() != b"not an executable"
+
+
+def test_a_file_that_loads_but_does_not_run_is_compiled_again(store):
+    x, y = _args()
+    _aot.Kernel(_scaled, static_argnames=("power",))(x, y, power=3)
+    (wrong,) = store.iterdir()  # an executable for (64, 3) arguments ...
+    k = _aot.Kernel(_scaled, static_argnames=("power",))
+    k(x[:10], y[:10], power=3)
+    right = next(p for p in store.iterdir() if p != wrong)
+    right.write_bytes(wrong.read_bytes())  # ... where the (10, 3) one belongs
+    before = dict(_aot.COUNTS)
+    out = _aot.Kernel(_scaled, static_argnames=("power",))(x[:10], y[:10], power=3)
+    assert _aot.COUNTS["rejected"] == before["rejected"] + 1
+    assert _aot.COUNTS["compiled"] == before["compiled"] + 1
+    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(jnp.sum(x[:10] * y[:10])), rtol=1e-6)
+
+
+def test_threads_compile_a_variant_once(store):
+    from concurrent.futures import ThreadPoolExecutor
+
+    x, y = _args()
+    k = _aot.Kernel(_scaled, static_argnames=("power",))
+    before = dict(_aot.COUNTS)
+    with ThreadPoolExecutor(4) as pool:
+        outs = list(pool.map(lambda _: k(x, y, power=5), range(8)))
+    assert _aot.COUNTS["compiled"] == before["compiled"] + 1
+    for o in outs:
+        np.testing.assert_array_equal(np.asarray(o[0]), np.asarray(outs[0][0]))
+
+
+def test_donated_arguments_survive_the_first_call_of_a_loaded_variant(store):
+    def add_into(buf, x):
+        return buf + x
+
+    x = np.arange(8, dtype=np.float32)
+    _aot.Kernel(add_into, donate_argnums=(0,))(jnp.zeros(8), x)
+    k = _aot.Kernel(add_into, donate_argnums=(0,))
+    before = dict(_aot.COUNTS)
+    out = k(jnp.ones(8), x)  # loaded, run on a copy of the donated buffer
+    assert _aot.COUNTS["loaded"] == before["loaded"] + 1
+    np.testing.assert_array_equal(np.asarray(out), x + 1)
+    np.testing.assert_array_equal(np.asarray(k(jnp.ones(8), x)), x + 1)

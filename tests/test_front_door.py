@@ -71,7 +71,7 @@ def test_render_turns_on_the_compilation_cache_and_a_second_process_uses_it(tmp_
 @pytest.mark.parametrize("value", ["0", "off"])
 def test_compile_cache_opt_out_leaves_the_cache_untouched(tmp_path, value):
     counts = _render_process(tmp_path, JAXCUTS_COMPILE_CACHE=value)
-    assert counts == dict(cache_hits=0, loaded=0, compiled=0, stored=0)
+    assert counts == dict(cache_hits=0, loaded=0, compiled=0, stored=0, rejected=0)
     assert _files(tmp_path / "cache" / "jax") == [] and _files(tmp_path / "cache" / "kernels") == []
 
 
