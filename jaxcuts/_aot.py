@@ -31,7 +31,7 @@ import jax
 
 from . import _config
 
-#: Fingerprint directories kept beside the current one.
+#: Fingerprint directories kept, the current one included (older ones are removed).
 _KEEP = 4
 
 #: Variants this process loaded from the store, compiled, wrote to it, and loaded but found not
@@ -107,7 +107,10 @@ def _portable(value) -> bool:
 
 
 def _static_key(value):
-    if callable(value) and not isinstance(value, (bool, int, float, str)):
+    """A static argument as the same text in every process (functions by name)."""
+    if isinstance(value, tuple):
+        return tuple(_static_key(v) for v in value)
+    if callable(value):
         return f"{value.__module__}.{value.__qualname__}"
     return value
 
