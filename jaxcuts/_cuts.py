@@ -693,7 +693,7 @@ def _frontier_groups(tree, initial_frontier, npts: int) -> list[tuple[int, np.nd
     the roots, one array, or a list of arrays (each its own width)."""
     if initial_frontier is None:
         roots = np.asarray(tree.roots, np.int32)
-        return [(0, np.broadcast_to(roots[None, :], (npts, len(roots))))]
+        return [(0, np.broadcast_to(roots[None, :], (npts, len(roots))))] if npts else []
     parts = initial_frontier if isinstance(initial_frontier, (list, tuple)) else [initial_frontier]
     groups, c0 = [], 0
     for f in parts:
