@@ -6,7 +6,9 @@ and lowers it to StableHLO to find its cache key: for the search kernels (`_appl
 like ``jax.jit`` and, while jaxcuts' compilation cache is on, stores each compiled variant as a
 serialized executable keyed by what ``jit`` itself dispatches on (the static arguments, and the
 pytree structure, shapes and dtypes of the others). A later process deserializes it in a few
-milliseconds, without tracing.
+milliseconds, without tracing. A variant is compiled once per process (under one lock), only a
+fresh compile is stored (`_compile_fresh`), and a loaded variant's first call must run to
+completion before it is kept (`Kernel._first_call`): a bad file costs a compile, not a render.
 
 The store is ``cache_dir()/kernels/<fingerprint>``; the fingerprint hashes the JAX and jaxlib
 versions, the backend, the CPU, ``XLA_FLAGS``, the settings that change tracing, and the source
