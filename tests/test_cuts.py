@@ -96,6 +96,17 @@ def test_cut_statistics_are_consistent(renders):
     np.testing.assert_array_equal(rays, cut)
 
 
+def _visibility(scene):
+    """The plain shadow-ray function of `search`: the tracer builds the rays."""
+    tracer = tracer_for(scene)
+    return lambda x, n, li: tracer.visible(x, n, scene.lights, li)
+
+
+def _root_children(tree) -> np.ndarray:
+    """The roots' children: a valid cut one level below the roots."""
+    return np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+
+
 def _sample_points(scene, k, seed=0):
     _, pts, hit, _ = gbuffer(scene)
     idx = np.nonzero(hit)[0]
@@ -105,10 +116,7 @@ def _sample_points(scene, k, seed=0):
 
 def test_vectorized_matches_the_heap(scene):
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
-
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
+    vis = _visibility(scene)
 
     pts = _sample_points(scene, 40)
     res = search(tree, scene.lights, pts, scene.material_table, vis, error_ratio=0.02, max_cut=1000,
@@ -155,13 +163,10 @@ def test_determinism_and_no_recompilation(scene):
 def test_initial_frontier_and_no_visibility(scene):
     """A search from a given cut (the roots' children) and the unshadowed mode of the spatial method."""
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
     pts = _sample_points(scene, 30, seed=1)
-    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    kids = _root_children(tree)
     frontier = np.tile(np.append(kids, -1)[None], (len(pts), 1))  # padded with -1
-
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
+    vis = _visibility(scene)
 
     a = search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=frontier)
     b = search(tree, scene.lights, pts, scene.material_table, vis)
@@ -181,13 +186,10 @@ def test_a_list_of_frontiers_is_one_call_with_the_same_cuts(scene):
     """Groups of different widths in one call (their points share the passes from the wider
     group's first capacity on) give bit for bit the cuts of one call per group."""
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
     pts = _sample_points(scene, 40, seed=2)
+    vis = _visibility(scene)
 
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
-
-    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    kids = _root_children(tree)
     narrow = np.tile(kids[None], (20, 1))
     wide = search(tree, scene.lights, pts.subset(np.arange(20, 40)), scene.material_table, vis,
                   max_cut=40, return_cut="nodes").cut  # (20, 40): its first pool is wider
@@ -267,13 +269,10 @@ def test_cut_visibility_unsplit_and_padding(scene):
     """`cut_visible` is the traced visibility of each cut node's representative; `unsplit` counts
     the initial-frontier nodes left in the cut; padding slots of a frontier cost no work."""
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
     pts = _sample_points(scene, 30, seed=2)
+    vis = _visibility(scene)
 
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
-
-    kids = np.concatenate([[tree.left[r], tree.right[r]] for r in tree.roots]).astype(np.int32)
+    kids = _root_children(tree)
     frontier = np.tile(np.concatenate([[-1, -1], kids, [-1]])[None], (len(pts), 1))
     a = search(tree, scene.lights, pts, scene.material_table, vis, initial_frontier=frontier,
                return_cut=True, count_unsplit=True)
@@ -299,11 +298,8 @@ def test_return_cut_modes(scene):
     every time (the initial-frontier buffers reused between calls change nothing); a mode that
     does not exist is refused."""
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
     pts = _sample_points(scene, 40, seed=5)
-
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
+    vis = _visibility(scene)
 
     runs = {m: search(tree, scene.lights, pts, scene.material_table, vis, return_cut=m)
             for m in (True, "nodes", "bounds", False)}
@@ -326,11 +322,8 @@ def test_return_cut_modes(scene):
 def test_heap_point_extra(scene):
     """`heap_cut(point_extra=...)` reaches `bound_fn` as `pt.extra`, as in `search`."""
     tree = tree_for(scene, 0)
-    tracer = tracer_for(scene)
     pts = _sample_points(scene, 3, seed=4)
-
-    def vis(x, n, li):
-        return tracer.visible(x, n, scene.lights, li)
+    vis = _visibility(scene)
 
     for i in range(len(pts)):
         args = (tree, scene.lights, pts.position[i], pts.normal[i], pts.wo[i], pts.material[i], vis)
