@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._options import check_float, check_int
 from .grid import Clustering, Grid, cluster_points, make_grid
 from .initial import InitialCuts, initial_cuts
 from .meets import BUDGET_MIN_SAMPLES, _local_meets, _refine_after_wave
@@ -97,11 +98,15 @@ class SpatialSettings(NamedTuple):
     min_cluster: int
 
 
+def _or(value, default, kind):
+    return default if value is None else kind(value)
+
+
 def resolve_settings(coarsen=None, waves=None, spread=None, split_fraction=None, quorum=None,
                      local=None, threshold_scale=None, sample_share=None, prune=None,
                      local_budget=None, min_cluster=None) -> SpatialSettings:
-    """The options of `spatial_search` (None: the `DEFAULT_*`), checked (`ValueError` names the
-    option). `waves` defaults to `DEFAULT_WAVES` with ``"refine"``, else ``(1, 3)``; `spread` to
+    """The options of `spatial_search` (None: the `DEFAULT_*`), checked with the checkers of
+    `SpatialOptions` (a `SceneError`, a `ValueError`, names the option). `waves` defaults to `DEFAULT_WAVES` with ``"refine"``, else ``(1, 3)``; `spread` to
     whether `coarsen` is ``"refine"``."""
     from .._cuts import SPLIT_FRACTION
 
@@ -110,24 +115,13 @@ def resolve_settings(coarsen=None, waves=None, spread=None, split_fraction=None,
         waves = DEFAULT_WAVES if coarsen == "refine" else (1, 3)
     if coarsen not in COARSEN_MODES:
         raise ValueError(f"coarsen: expected one of {COARSEN_MODES}, got {coarsen!r}")
-    ts = DEFAULT_THRESHOLD_SCALE if threshold_scale is None else float(threshold_scale)
-    if not ts >= 1.0:
-        raise ValueError(f"threshold_scale: must be at least 1, got {threshold_scale!r}")
-    budget = DEFAULT_LOCAL_BUDGET if local_budget is None else float(local_budget)
-    if not budget >= 0:
-        raise ValueError(f"local_budget: must be a non-negative number, got {local_budget!r}")
-    share = DEFAULT_SAMPLE_SHARE if sample_share is None else float(sample_share)
-    if not 0.0 < share <= 1.0:
-        raise ValueError(f"sample_share: must be in (0, 1], got {sample_share!r}")
-    nloc = DEFAULT_LOCAL if local is None else int(local)
-    if nloc < 0:
-        raise ValueError(f"local: must be a non-negative integer, got {local!r}")
-    q = DEFAULT_QUORUM if quorum is None else float(quorum)
-    if not 0.0 < q <= 1.0:
-        raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
-    min_cl = DEFAULT_MIN_CLUSTER if min_cluster is None else int(min_cluster)
-    if min_cl < 0:
-        raise ValueError(f"min_cluster: must be a non-negative integer, got {min_cluster!r}")
+    # numpy scalars are converted first, as before
+    ts = check_float("threshold_scale", _or(threshold_scale, DEFAULT_THRESHOLD_SCALE, float), 1.0, 1e30)
+    budget = check_float("local_budget", _or(local_budget, DEFAULT_LOCAL_BUDGET, float), 0.0, 1e30)
+    share = check_float("sample_share", _or(sample_share, DEFAULT_SAMPLE_SHARE, float), 0.0, 1.0, open_lo=True)
+    nloc = check_int("local", _or(local, DEFAULT_LOCAL, int), 0)
+    q = check_float("quorum", _or(quorum, DEFAULT_QUORUM, float), 0.0, 1.0, open_lo=True)
+    min_cl = check_int("min_cluster", _or(min_cluster, DEFAULT_MIN_CLUSTER, int), 0)
     return SpatialSettings(
         coarsen=coarsen, waves=_parse_waves(waves) if coarsen in ("waves", "refine") else None,
         spread=(coarsen == "refine") if spread is None else bool(spread),
