@@ -20,8 +20,11 @@ to 7.6-8.0 s, the time outside the kernels, Embree and the selection from 6.5 s 
 arithmetic is that of the numpy code it replaces, in the same order (float32 thresholds, float64
 sums per row in pair order), so the images are the same bit for bit.
 
-The functions are compiled on first use and cached on disk (`jaxcuts._config.njit`); they release
-the GIL, so the search's threads run them in parallel.
+The loops are compiled on first use and cached on disk (`jaxcuts._config.njit`); they release
+the GIL, so the search's threads run them in parallel. They allocate nothing: the public functions
+here allocate with numpy and hand the arrays to the loops, since numba compiles its own
+``np.zeros`` / ``np.empty`` for every dtype and rank a loop allocates (on the study at 160x120,
+7.4 s of numba compilation in a first Lightcuts render with them, 3.4 s without).
 """
 
 from __future__ import annotations
@@ -34,7 +37,6 @@ from ._radiometry import LUMA
 _LADDER = (0.75, 0.9, 0.97, 1.0)
 
 
-@njit
 def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, right, rep,
                 error_ratio, split_fraction, max_cut):
     """Selection and compaction of one pass (see the module docstring).
@@ -51,15 +53,34 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
     visibility of the kept child; the number of pairs of diffuse rows (they come first); per row
     the number of splits, whether a node is over the threshold, and whether the splits would
     overflow the capacity (those rows split nothing).
+
+    Two loops, `_select_rows` then `_compact`, fill the arrays allocated here (module docstring).
     """
-    rows, cap = bound.shape
-    f32 = np.float32
-    l0, l1, l2 = f32(LUMA[0]), f32(LUMA[1]), f32(LUMA[2])
+    rows = bound.shape[0]
     thr = np.zeros(rows, np.float32)
     lo = np.zeros(rows, np.float32)
     nrow = np.zeros(rows, np.int32)
     any_cand = np.zeros(rows, np.bool_)
     over = np.zeros(rows, np.bool_)
+    m, m_diffuse = _select_rows(bound, count, total, pid, point_glossy, error_ratio,
+                                split_fraction, max_cut, thr, lo, nrow, any_cand, over)
+    src, dst, pb = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    children = np.empty((2, m), np.int32)
+    parent = np.empty(m, np.int32)
+    vis_keep = np.empty(m, np.bool_)
+    _compact(bound, count, pid, point_glossy, node_f, vis_f, left, right, rep, thr, lo, nrow,
+             m_diffuse, src, dst, pb, children, parent, vis_keep)
+    return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
+
+
+@njit
+def _select_rows(bound, count, total, pid, point_glossy, error_ratio, split_fraction, max_cut,
+                 thr, lo, nrow, any_cand, over):
+    """The per-row part of `select_pass`: fills `thr`, `lo`, `nrow`, `any_cand`, `over` (zeroed
+    by the caller). **Returns:** ``(m, m_diffuse)``, the pairs in all and of diffuse rows."""
+    rows, cap = bound.shape
+    f32 = np.float32
+    l0, l1, l2 = f32(LUMA[0]), f32(LUMA[1]), f32(LUMA[2])
     m = 0
     m_diffuse = 0
     for r in range(rows):
@@ -80,10 +101,7 @@ def select_pass(bound, count, total, pid, point_glossy, node_f, vis_f, left, rig
         m += take
         if not point_glossy[pid[r]]:
             m_diffuse += take
-    src, dst, pb, children, parent, vis_keep = _compact(bound, count, pid, point_glossy, node_f,
-                                                        vis_f, left, right, rep, thr, lo, nrow,
-                                                        m, m_diffuse)
-    return src, dst, pb, children, parent, vis_keep, m_diffuse, nrow, any_cand, over
+    return m, m_diffuse
 
 
 @njit
@@ -121,16 +139,11 @@ def _row_selection(bound_r, c, t, split_fraction, max_cut):
 
 
 @njit
-def _compact(bound, count, pid, point_glossy, node_f, vis_f, left, right, rep, thr, lo, nrow, m,
-             m_diffuse):
-    """The selected slots as flat pairs, diffuse rows' first (see `select_pass`)."""
+def _compact(bound, count, pid, point_glossy, node_f, vis_f, left, right, rep, thr, lo, nrow,
+             m_diffuse, src, dst, pb, children, parent, vis_keep):
+    """The selected slots as flat pairs, diffuse rows' first, written into `src` ... `vis_keep`
+    (see `select_pass`)."""
     cap = bound.shape[1]
-    src = np.empty(m, np.int64)
-    dst = np.empty(m, np.int64)
-    pb = np.empty(m, np.int64)
-    children = np.empty((2, m), np.int32)
-    parent = np.empty(m, np.int32)
-    vis_keep = np.empty(m, np.bool_)
     i_diffuse, i_glossy = 0, m_diffuse
     for r in range(bound.shape[0]):
         take = nrow[r]
@@ -163,22 +176,29 @@ def _compact(bound, count, pid, point_glossy, node_f, vis_f, left, right, rep, t
             i_glossy = i
         else:
             i_diffuse = i
-    return src, dst, pb, children, parent, vis_keep
+
+
+def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
+               est, bnd, vis_keep, vis_new, nrow, count_rays):
+    """Write the children of one pass into the frontiers: `_apply_rows`, its per-row sums
+    allocated here (module docstring)."""
+    _apply_rows(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
+                est, bnd, vis_keep, vis_new, nrow, count_rays, np.zeros(total.shape, np.float64))
 
 
 @njit
-def apply_pass(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
-               est, bnd, vis_keep, vis_new, nrow, count_rays):
+def _apply_rows(node_f, bound_f, est_f, vis_f, total, count, steps, rays, src, dst, pb, children,
+                est, bnd, vis_keep, vis_new, nrow, count_rays, acc):
     """Write the children of one pass into the frontiers (see the module docstring).
 
     `est` ``(2, 3, m)`` and `bnd` ``(2, m)`` are the kernel's estimates (as visible) and bounds of
     the kept and the new child; `vis_keep`, `vis_new` their visibilities. Updates `node_f`,
     `bound_f`, `est_f` ``(3, rows * cap)``, `vis_f`, `total` ``(3, rows)`` (float64: per row, the
     sum in pair order of ``e_keep + e_new - e_parent``, then added), `count`, `steps` (2 per
-    split) and, with `count_rays`, `rays` (1 per split) in place.
+    split) and, with `count_rays`, `rays` (1 per split) in place. `acc` ``(3, rows)`` float64,
+    zeroed: the per-row sums.
     """
     rows = total.shape[1]
-    acc = np.zeros((3, rows), np.float64)
     f32 = np.float32
     for i in range(len(src)):
         s, d, r = src[i], dst[i], pb[i]
@@ -220,7 +240,6 @@ def scatter_initial(bound_f, est_f, vis_f, flat, bnd, est, vis):
         vis_f[s] = vis[i]
 
 
-@njit
 def initial_pairs(frontier, fr, glossy):
     """The initial frontiers of a chunk of points as dense rows and flat (point, node) pairs.
 
@@ -229,12 +248,22 @@ def initial_pairs(frontier, fr, glossy):
     `glossy` ``(n,)`` per point. **Returns:** ``(fr, count, prow, flat, node, n_diffuse)``: `fr`
     with each row's nodes first (in their order), -1 after them, their `count`; per filled slot
     its row, flat slot index ``row * kpad + slot`` and node, the pairs of diffuse points first
-    (each point's in slot order), and how many those are.
+    (each point's in slot order), and how many those are. Two loops, `_dense_rows` then
+    `_flat_pairs`, the pairs' arrays allocated between them (module docstring).
     """
+    count = np.zeros(frontier.shape[0], np.int32)
+    m, n_diffuse = _dense_rows(frontier, fr, glossy, count)
+    prow, flat, node = np.empty(m, np.int32), np.empty(m, np.int64), np.empty(m, np.int32)
+    _flat_pairs(fr, glossy, count, n_diffuse, prow, flat, node)
+    return fr, count, prow, flat, node, n_diffuse
+
+
+@njit
+def _dense_rows(frontier, fr, glossy, count):
+    """`initial_pairs`' first loop: `fr` and `count` written. **Returns:** ``(m, n_diffuse)``,
+    the filled slots in all and of diffuse points."""
     n, k = frontier.shape
-    kpad = fr.shape[1]
-    fr[:] = -1
-    count = np.zeros(n, np.int32)
+    m = 0
     n_diffuse = 0
     for i in range(n):
         c = 0
@@ -243,15 +272,21 @@ def initial_pairs(frontier, fr, glossy):
             if nd >= 0:
                 fr[i, c] = nd
                 c += 1
+        for j in range(c, fr.shape[1]):
+            fr[i, j] = -1
         count[i] = c
+        m += c
         if not glossy[i]:
             n_diffuse += c
-    m = int(count.sum())
-    prow = np.empty(m, np.int32)
-    flat = np.empty(m, np.int64)
-    node = np.empty(m, np.int32)
+    return m, n_diffuse
+
+
+@njit
+def _flat_pairs(fr, glossy, count, n_diffuse, prow, flat, node):
+    """`initial_pairs`' second loop: the pairs written into `prow`, `flat`, `node`."""
+    kpad = fr.shape[1]
     a, b = 0, n_diffuse
-    for i in range(n):
+    for i in range(fr.shape[0]):
         p = b if glossy[i] else a
         for j in range(count[i]):
             prow[p] = i
@@ -262,4 +297,3 @@ def initial_pairs(frontier, fr, glossy):
             b = p
         else:
             a = p
-    return fr, count, prow, flat, node, n_diffuse

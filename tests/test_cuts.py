@@ -395,3 +395,25 @@ def test_host_loops_are_compiled_into_the_jaxcuts_cache(tmp_path):
     assert run.stdout.split() == ["[0]", "[2]"]
     cached = [p.name for p in (tmp_path / "numba").rglob("*") if p.is_file()]
     assert any(name.endswith(".nbi") for name in cached), cached
+
+
+def test_the_default_numba_loops_allocate_nothing():
+    """The host loops of a default render (`jaxcuts._frontier`, `jaxcuts._spatial.meets`) take
+    their arrays from numpy: an allocation inside a numba function compiles numba's own
+    ``np.zeros`` / ``np.empty`` / ``np.full`` per dtype and rank, about 4 s of a first render
+    (the `jaxcuts._frontier` docstring)."""
+    import inspect
+    import re
+
+    from numba.core.registry import CPUDispatcher
+
+    import jaxcuts._frontier as frontier
+    import jaxcuts._spatial.meets as meets
+
+    loops = [(m.__name__, name, obj) for m in (frontier, meets) for name, obj in vars(m).items()
+             if isinstance(obj, CPUDispatcher)]
+    assert len(loops) >= 12
+    alloc = re.compile(r"np\.(zeros|empty|full|ones|arange)\b|\.(copy|sum)\(|\bsorted?\(")
+    bad = [(mod, name, hit.group(0)) for mod, name, obj in loops
+           if (hit := alloc.search(inspect.getsource(obj.py_func).split('"""')[-1]))]
+    assert not bad, bad

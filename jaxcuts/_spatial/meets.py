@@ -118,23 +118,31 @@ def _push_roots(stack_node, stack_split, roots, m):
     return top
 
 
-@njit
 def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
-    """The loop of `meet_of_cuts` (its *Algorithm*), one group at a time: the group's cuts mark
-    their nodes (``in``: how many of them hold each node), then a depth-first walk from the roots
-    carries ``split = split(parent) - in(node)`` and stops at the nodes split by fewer than
-    ``ceil(quorum * m)`` of the group's `m` points; the marks are cleared again. Work per group:
-    its cuts' nodes plus the meet and its ancestors (no sort of the whole set of keys). The meet
-    of a group has at most as many nodes as its smallest cut, so rows of `cuts`'s width hold it.
+    """The loop of `meet_of_cuts` (its *Algorithm*, `_meet_loop`), one group at a time.
     **Returns:** ``(out (groups, w) int32 sorted rows, size (groups,), bad)``; `bad`: a leaf was
-    split (the cuts are not valid)."""
+    split (the cuts are not valid). The loop's arrays are allocated here, by numpy, as in
+    `jaxcuts._frontier` (its docstring says why)."""
     groups = members.shape[0]
-    w = cuts.shape[1]
-    mark = np.zeros(num_nodes, np.int32)
-    out = np.full((groups, max(w, len(roots))), -1, np.int32)
+    out = np.full((groups, max(cuts.shape[1], len(roots))), -1, np.int32)
     size = np.zeros(groups, np.int64)
-    stack_node = np.empty(num_nodes + len(roots), np.int32)
-    stack_split = np.empty(num_nodes + len(roots), np.int64)
+    stack = num_nodes + len(roots)
+    bad = _meet_loop(left, right, roots, cuts, members, quorum, packed, np.zeros(num_nodes, np.int32),
+                     out, size, np.empty(stack, np.int32), np.empty(stack, np.int64))
+    return out, size, bad
+
+
+@njit
+def _meet_loop(left, right, roots, cuts, members, quorum, packed, mark, out, size, stack_node,
+               stack_split):
+    """`_meet_rows`' loop: the group's cuts mark their nodes in `mark` (``in``: how many of them
+    hold each node; zeroed), then a depth-first walk from the roots carries ``split =
+    split(parent) - in(node)`` and stops at the nodes split by fewer than ``ceil(quorum * m)`` of
+    the group's `m` points; the marks are cleared again. Work per group: its cuts' nodes plus the
+    meet and its ancestors (no sort of the whole set of keys). The meet of a group has at most as
+    many nodes as its smallest cut, so rows of `cuts`'s width hold it. Writes the meets into
+    `out` (-1 filled) and their sizes into `size`; **returns** `bad`."""
+    groups = members.shape[0]
     bad = False
     for g in range(groups):
         m = _mark_group(mark, cuts, members, g, True, packed)
@@ -162,7 +170,7 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
         _sort_prefix(out[g], n_out)
         size[g] = n_out
         _mark_group(mark, cuts, members, g, False, packed)
-    return out, size, bad
+    return bad
 
 
 def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
@@ -242,17 +250,24 @@ def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s[new], inverse
 
 
-@njit
 def _nearest_slots(pos, sample_pos, cand, kk, kr):
     """Per row ``i`` of `cand` ``(m, width)`` (sample slots, -1: none), the ``min(kk, kr[i])``
     slots whose samples (`sample_pos` by slot) are nearest to `pos` ``(m, 3)`` -- squared
     distances in float64 summed x, y, z in that order, ties to the earlier slot -- sorted
     ascending, -1 padded to `kk` columns (where a row has fewer candidates too: what a stable
-    argsort of the distances, then a sort, gives)."""
+    argsort of the distances, then a sort, gives). `_nearest_loop`, its arrays allocated here
+    (`_meet_rows`)."""
+    width = cand.shape[1]
+    out = np.full((cand.shape[0], kk), -1, np.int64)
+    _nearest_loop(pos, sample_pos, cand, kk, kr, out, np.empty(width, np.float64),
+                  np.zeros(width, np.bool_))
+    return out
+
+
+@njit
+def _nearest_loop(pos, sample_pos, cand, kk, kr, out, d2, taken):
+    """`_nearest_slots`' loop, into `out` (-1 filled); `d2`, `taken`: one row's workspace."""
     m, width = cand.shape
-    out = np.full((m, kk), -1, np.int64)
-    d2 = np.empty(width, np.float64)
-    taken = np.zeros(width, np.bool_)
     for i in range(m):
         for j in range(width):
             c = cand[i, j]
@@ -272,7 +287,6 @@ def _nearest_slots(pos, sample_pos, cand, kk, kr):
             taken[best] = True
             out[i, t] = cand[i, best] if d2[best] < np.inf else -1
         _sort_prefix(out[i], kk)
-    return out
 
 
 LOCAL_CHOICES = (3, 4, 5, 6, 8, 12, 16)
@@ -333,21 +347,28 @@ def _loo_means(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: flo
     return means, valid
 
 
-@njit
 def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     """Per row ``g`` of `members` ``(s, k)`` (rows of `cuts`, -1: none): the meet of those cuts
     (as `_meet_rows` with quorum 1) and how many of its nodes lie strictly below a node of
     ``cuts[g]`` (the cut of the sample left out), found on the meet's own top-down walk: a node
     is strictly below that cut when the walk passed through one of its nodes. The rows of `cuts`
-    are packed (nodes first, then -1). **Returns:** `(s,)` int64 (0 for an empty row)."""
+    are packed (nodes first, then -1). **Returns:** `(s,)` int64 (0 for an empty row).
+    `_loo_loop`, its arrays allocated here (`_meet_rows`)."""
+    res = np.zeros(members.shape[0], np.int64)
+    stack = num_nodes + len(roots)
+    _loo_loop(left, right, roots, cuts, members, np.zeros(num_nodes, np.int32),
+              np.full(num_nodes, -1, np.int64), np.empty(stack, np.int32),
+              np.empty(stack, np.int64), np.empty(stack, np.bool_), res)
+    return res
+
+
+@njit
+def _loo_loop(left, right, roots, cuts, members, mark, own, stack_node, stack_split, stack_below,
+              res):
+    """`_loo_over_split`'s loop, into `res` (zeroed); `mark` zeroed and `own` (the row of the
+    left-out cut holding each node) -1 filled on entry."""
     groups = members.shape[0]
     w = cuts.shape[1]
-    mark = np.zeros(num_nodes, np.int32)
-    own = np.full(num_nodes, -1, np.int64)  # row of the left-out cut holding the node
-    stack_node = np.empty(num_nodes + len(roots), np.int32)
-    stack_split = np.empty(num_nodes + len(roots), np.int64)
-    stack_below = np.empty(num_nodes + len(roots), np.bool_)
-    res = np.zeros(groups, np.int64)
     for g in range(groups):
         m = _mark_group(mark, cuts, members, g, True, True)
         if m == 0:
@@ -358,7 +379,8 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
                 break
             own[nd] = g
         top = _push_roots(stack_node, stack_split, roots, m)
-        stack_below[:top] = False
+        for i in range(top):
+            stack_below[i] = False
         cnt = 0
         while top > 0:
             top -= 1
@@ -378,4 +400,3 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
                 top += 2
         res[g] = cnt
         _mark_group(mark, cuts, members, g, False, True)
-    return res
