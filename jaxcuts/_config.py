@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -90,13 +91,20 @@ def maybe_enable_compilation_cache() -> Path | None:
     return enable_compilation_cache() if on else None
 
 
-def njit(fn):
+def njit(fn=None, *, inline: bool = False):
     """``numba.njit(cache=True, nogil=True)`` with the compiled code cached under
     `cache_dir()/numba` (unless ``$NUMBA_CACHE_DIR`` says otherwise), next to JAX's: the host-side
     loops of the search (`jaxcuts._frontier`, the meets of `jaxcuts._spatial`) compile once per
-    machine, in a second or two each, and release the GIL for the search's threads."""
+    machine, in a second or two each, and release the GIL for the search's threads.
+
+    ``@njit(inline=True)`` for a small helper of other loops: inlined where it is called
+    (numba's ``inline="always"``) instead of compiled on its own once per signature, and a call
+    with a constant argument (``f(..., True)``) is a signature of its own (``Literal[bool]``): the
+    meets' `_mark_group`, called with constants from two loops, compiled four times, 1.2 s."""
     import numba
 
+    if fn is None:
+        return functools.partial(njit, inline=inline)
     if not os.environ.get("NUMBA_CACHE_DIR"):
         numba.config.CACHE_DIR = str(cache_dir() / "numba")
-    return numba.njit(cache=True, nogil=True)(fn)
+    return numba.njit(cache=True, nogil=True, inline="always" if inline else "never")(fn)

@@ -83,7 +83,7 @@ def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
     return out[:, :max(int(size.max()) if len(size) else 0, 1)]
 
 
-@njit
+@njit(inline=True)
 def _mark_group(mark, cuts, members, g, on, packed):
     """Count (``on``) or clear the nodes of the cuts of group `g` -- the rows ``members[g]`` of
     `cuts`, -1: none -- in `mark` (``mark[node]``: how many of them hold it); with `packed` each
@@ -106,7 +106,7 @@ def _mark_group(mark, cuts, members, g, on, packed):
     return m
 
 
-@njit
+@njit(inline=True)
 def _push_roots(stack_node, stack_split, roots, m):
     """Start a top-down walk of a group of `m` cuts: the roots on the stack (the first root on
     top), each split by all `m`. **Returns:** the stack's size."""
