@@ -200,7 +200,9 @@ def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glos
     `_pack_points` (a tuple of arrays broadcasting to S), `extra` ``S + (...)`` (only for a custom
     `bound_fn`), `visible` (S,). The default bound and the estimate run on 1-D components (see
     `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the usual `PointData` /
-    `NodeData` arrays.
+    `NodeData` arrays, unless it has a ``components`` attribute: that function then gets the
+    components, in `error_bound_components`' order, and `extra` (the spatial method's corner
+    bound, `jaxcuts._spatial.initial.cell_corner_bound`).
 
     **Returns:** bound ``S``, estimate: a tuple of three ``S`` arrays (R, G, B); with
     `return_columns`, also the dict of the tree columns gathered at `node`.
@@ -217,6 +219,9 @@ def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glos
         bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
                                        vec("bmax"), axis, cols.get("cos", 1.0), vec("i"),
                                        glossy=glossy, oriented=oriented)
+    elif getattr(bound_fn, "components", None) is not None:  # the same bound on components
+        bound = bound_fn.components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
+                                    vec("bmax"), vec("axis"), cols["cos"], vec("i"), extra)
     else:
         shape = jnp.shape(node)
         stack = lambda v: jnp.broadcast_to(jnp.stack(jnp.broadcast_arrays(*v), -1), shape + (3,))  # noqa: E731

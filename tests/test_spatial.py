@@ -202,6 +202,43 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     assert init.size.mean() < rep_cuts.mean()
 
 
+def test_the_corner_bound_in_component_form_is_the_same_bound():
+    """The search's kernels evaluate formula (4) through `cell_corner_bound.components`, written
+    on component tuples: on random points, cells and nodes of every kind it gives the array
+    form's values, infinities and zeros included."""
+    import jax.numpy as jnp
+
+    from jaxcuts._bounds import NodeData, PointData
+    from jaxcuts._spatial import cell_corner_bound
+
+    rng = np.random.default_rng(3)
+    k = 4096
+    f = lambda *shape: rng.normal(size=shape).astype(np.float32)  # noqa: E731
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    lo = f(k, 3)
+    hi = lo + np.abs(f(k, 3)) * rng.choice([0.0, 1.0], size=(k, 1)).astype(np.float32)
+    x = f(k, 3) * 2
+    corners = (x[:, None, :] + 0.3 * f(k, 8, 3)).astype(np.float32)
+    corners[:64] = (lo[:64] + hi[:64])[:, None] / 2  # cells inside their node's box: +inf
+    spec = np.abs(f(k, 3)) * rng.choice([0.0, 1.0], size=(k, 1)).astype(np.float32)
+    pt = PointData(jnp.asarray(x), jnp.asarray(unit(f(k, 3))), jnp.asarray(unit(f(k, 3))),
+                   jnp.asarray(np.abs(f(k, 3))), jnp.asarray(spec),
+                   jnp.asarray(rng.choice([0.0, 1.0, 20.0], size=k).astype(np.float32)),
+                   jnp.asarray(corners))
+    nd = NodeData(jnp.asarray(rng.integers(0, 3, size=k).astype(np.int32)), jnp.asarray(lo),
+                  jnp.asarray(hi), jnp.asarray(unit(f(k, 3))),
+                  jnp.asarray(rng.uniform(-1, 1, size=k).astype(np.float32)),
+                  jnp.asarray(np.abs(f(k, 3))))
+    comp = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
+    want = np.asarray(cell_corner_bound(pt, nd))
+    got = np.asarray(cell_corner_bound.components(
+        comp(pt.x), comp(pt.n), comp(pt.wo), comp(pt.albedo), comp(pt.specular), pt.exponent,
+        nd.kind, comp(nd.bbox_min), comp(nd.bbox_max), comp(nd.cone_axis), nd.cone_cos,
+        comp(nd.intensity), pt.extra))
+    assert np.isinf(want).sum() > 10 and (want == 0).sum() > 10 and np.isfinite(want).sum() > k // 2
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=0)
+
+
 def test_small_clusters_fall_back_to_the_roots(small_run):
     """Clusters under `min_cluster` points search no representative and start their points from
     the roots, in the first wave (beside the samples, never samples themselves): their cuts are

@@ -20,6 +20,9 @@ def cell_corner_bound(pt, nd):
     the smallest is used. Same zero/infinity conventions as `jaxcuts._bounds.error_bound`: a node
     whose box contains all 8 corners (point lights) gets an infinite bound and is refined.
 
+    The search's kernels take the same bound in component form (`_cell_corner_components`, its
+    ``components`` attribute: see `jaxcuts._kernels._evaluate_flat`).
+
     **Returns:** the luminance bound, shaped like the node arrays.
     """
     import jax.numpy as jnp
@@ -35,6 +38,30 @@ def cell_corner_bound(pt, nd):
     mi = luminance(m * nd.intensity)
     finite = jnp.isfinite(g)
     return jnp.where(mi > 0, jnp.where(finite, mi * jnp.where(finite, g, 0.0) * SAFETY, jnp.inf), 0.0)
+
+
+def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
+                            cone_axis, cone_cos, intensity, corners):
+    """`cell_corner_bound` with every vector a tuple of its components (the form of
+    `jaxcuts._bounds.error_bound_components`, which XLA:CPU fuses into a few vectorized loops)
+    and `corners` ``(..., 8, 3)``: the same operations in the same order, one `G_upper` per
+    corner. The default bound's kernels are that much cheaper than the array form; here the
+    corner-bound kernels compiled in 2.7 s and 4.3 s on the study (docs/design.md §4, step 3)."""
+    import jax.numpy as jnp
+
+    from .._bounds import _G_upper, _M_upper, _times_g
+    from .._radiometry import LUMA
+
+    m = _M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max)
+    last = lambda v: tuple(c[..., None] for c in v)  # noqa: E731 - against the corners' axis
+    g = jnp.min(_G_upper(tuple(corners[..., k] for k in range(3)), kind[..., None],
+                         last(bbox_min), last(bbox_max), last(cone_axis), cone_cos[..., None]),
+                axis=-1)
+    mi = (m[0] * intensity[0]) * LUMA[0] + (m[1] * intensity[1]) * LUMA[1] + (m[2] * intensity[2]) * LUMA[2]
+    return _times_g(mi, g)
+
+
+cell_corner_bound.components = _cell_corner_components
 
 
 @dataclasses.dataclass
