@@ -44,9 +44,10 @@ def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min
                             cone_axis, cone_cos, intensity, corners):
     """`cell_corner_bound` with every vector a tuple of its components (the form of
     `jaxcuts._bounds.error_bound_components`, which XLA:CPU fuses into a few vectorized loops)
-    and `corners` ``(..., 8, 3)``: the same operations in the same order, one `G_upper` per
-    corner. The default bound's kernels are that much cheaper than the array form; here the
-    corner-bound kernels compiled in 2.7 s and 4.3 s on the study (docs/design.md §4, step 3)."""
+    and `corners` ``(..., 8, 3)``, against which `G_upper` runs on a last axis of 8: the same
+    operations in the same order, so the same bounds. The representatives' searches take less
+    than half the time of the array form (study, 320x240: 0.19 s against 0.43-0.53 s); unrolled
+    over the corners it compiled twice as long (docs/experiments.md, *Compilation*)."""
     import jax.numpy as jnp
 
     from .._bounds import _G_upper, _M_upper, _times_g
@@ -57,7 +58,8 @@ def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min
     g = jnp.min(_G_upper(tuple(corners[..., k] for k in range(3)), kind[..., None],
                          last(bbox_min), last(bbox_max), last(cone_axis), cone_cos[..., None]),
                 axis=-1)
-    mi = (m[0] * intensity[0]) * LUMA[0] + (m[1] * intensity[1]) * LUMA[1] + (m[2] * intensity[2]) * LUMA[2]
+    mi = ((m[0] * intensity[0]) * LUMA[0] + (m[1] * intensity[1]) * LUMA[1]
+          + (m[2] * intensity[2]) * LUMA[2])
     return _times_g(mi, g)
 
 
