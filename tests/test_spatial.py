@@ -202,10 +202,28 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     assert init.size.mean() < rep_cuts.mean()
 
 
+def _corner_bound_reference(pt, nd):
+    """Formula (4) on ``(..., 3)`` arrays from the public bounds: ``M_upper(x_r) * min over the
+    8 corners of G_upper * I_C``, luminance, with `error_bound`'s zero/infinity conventions."""
+    import jax.numpy as jnp
+
+    from jaxcuts._bounds import SAFETY, G_upper, M_upper
+
+    m = M_upper(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, nd.kind, nd.bbox_min,
+                nd.bbox_max)
+    g = jnp.min(G_upper(pt.extra, nd.kind[..., None], nd.bbox_min[..., None, :],
+                        nd.bbox_max[..., None, :], nd.cone_axis[..., None, :],
+                        nd.cone_cos[..., None]), axis=-1)
+    mi = jc.luminance(m * nd.intensity)
+    finite = jnp.isfinite(g)
+    return jnp.where(mi > 0, jnp.where(finite, mi * jnp.where(finite, g, 0.0) * SAFETY, jnp.inf), 0.0)
+
+
 def test_the_corner_bound_in_component_form_is_the_same_bound():
     """The search's kernels evaluate formula (4) through `cell_corner_bound.components`, written
     on component tuples: on random points, cells and nodes of every kind it gives the array
-    form's values, infinities and zeros included."""
+    form's values (`_corner_bound_reference`), infinities and zeros included, and so does
+    `cell_corner_bound` itself."""
     import jax.numpy as jnp
 
     from jaxcuts._bounds import NodeData, PointData
@@ -230,13 +248,14 @@ def test_the_corner_bound_in_component_form_is_the_same_bound():
                   jnp.asarray(rng.uniform(-1, 1, size=k).astype(np.float32)),
                   jnp.asarray(np.abs(f(k, 3))))
     comp = lambda v: tuple(v[..., i] for i in range(3))  # noqa: E731
-    want = np.asarray(cell_corner_bound(pt, nd))
+    want = np.asarray(_corner_bound_reference(pt, nd))
     got = np.asarray(cell_corner_bound.components(
         comp(pt.x), comp(pt.n), comp(pt.wo), comp(pt.albedo), comp(pt.specular), pt.exponent,
         nd.kind, comp(nd.bbox_min), comp(nd.bbox_max), comp(nd.cone_axis), nd.cone_cos,
         comp(nd.intensity), pt.extra))
     assert np.isinf(want).sum() > 10 and (want == 0).sum() > 10 and np.isfinite(want).sum() > k // 2
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(np.asarray(cell_corner_bound(pt, nd)), want, rtol=1e-6, atol=0)
 
 
 def test_small_clusters_fall_back_to_the_roots(small_run):

@@ -20,34 +20,28 @@ def cell_corner_bound(pt, nd):
     the smallest is used. Same zero/infinity conventions as `jaxcuts._bounds.error_bound`: a node
     whose box contains all 8 corners (point lights) gets an infinite bound and is refined.
 
-    The search's kernels take the same bound in component form (`_cell_corner_components`, its
-    ``components`` attribute: see `jaxcuts._kernels._evaluate_flat`).
+    One implementation, in component form (`_cell_corner_components`, also the function's
+    ``components`` attribute, which the search's kernels call: see
+    `jaxcuts._kernels._evaluate_flat`); this is its `PointData` / `NodeData` entry.
 
     **Returns:** the luminance bound, shaped like the node arrays.
     """
-    import jax.numpy as jnp
-
-    from .._bounds import SAFETY, G_upper, M_upper
-    from .._radiometry import luminance
-
-    m = M_upper(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, nd.kind, nd.bbox_min,
-                nd.bbox_max)
-    g = G_upper(pt.extra, nd.kind[..., None], nd.bbox_min[..., None, :], nd.bbox_max[..., None, :],
-                nd.cone_axis[..., None, :], nd.cone_cos[..., None])
-    g = jnp.min(g, axis=-1)
-    mi = luminance(m * nd.intensity)
-    finite = jnp.isfinite(g)
-    return jnp.where(mi > 0, jnp.where(finite, mi * jnp.where(finite, g, 0.0) * SAFETY, jnp.inf), 0.0)
+    comp = lambda v: tuple(v[..., k] for k in range(3))  # noqa: E731
+    return _cell_corner_components(comp(pt.x), comp(pt.n), comp(pt.wo), comp(pt.albedo),
+                                   comp(pt.specular), pt.exponent, nd.kind, comp(nd.bbox_min),
+                                   comp(nd.bbox_max), comp(nd.cone_axis), nd.cone_cos,
+                                   comp(nd.intensity), pt.extra)
 
 
 def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
                             cone_axis, cone_cos, intensity, corners):
     """`cell_corner_bound` with every vector a tuple of its components (the form of
     `jaxcuts._bounds.error_bound_components`, which XLA:CPU fuses into a few vectorized loops)
-    and `corners` ``(..., 8, 3)``, against which `G_upper` runs on a last axis of 8: the same
-    operations in the same order, so the same bounds. The representatives' searches take less
-    than half the time of the array form (study, 320x240: 0.19 s against 0.43-0.53 s); unrolled
-    over the corners it compiled twice as long (docs/experiments.md, *Compilation*)."""
+    and `corners` ``(..., 8, 3)``, against which `G_upper` runs on a last axis of 8. In the
+    kernels the representatives' searches take less than half the time of the array form they
+    replaced (`M_upper` and `G_upper` on ``(..., 3)`` arrays; study, 320x240: 0.19 s against
+    0.43-0.53 s); unrolled over the corners it compiled twice as long (docs/experiments.md,
+    *Compilation*)."""
     import jax.numpy as jnp
 
     from .._bounds import _G_upper, _M_upper, _times_g
