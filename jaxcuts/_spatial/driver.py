@@ -106,8 +106,9 @@ def resolve_settings(coarsen=None, waves=None, spread=None, split_fraction=None,
                      local=None, threshold_scale=None, sample_share=None, prune=None,
                      local_budget=None, min_cluster=None) -> SpatialSettings:
     """The options of `spatial_search` (None: the `DEFAULT_*`), checked with the checkers of
-    `SpatialOptions` (a `SceneError`, a `ValueError`, names the option). `waves` defaults to `DEFAULT_WAVES` with ``"refine"``, else ``(1, 3)``; `spread` to
-    whether `coarsen` is ``"refine"``."""
+    `SpatialOptions` (a `SceneError`, a `ValueError`, names the option). `waves` defaults to
+    `DEFAULT_WAVES` with ``"refine"``, else ``(1, 3)``; `spread` to whether `coarsen` is
+    ``"refine"``."""
     from .._cuts import SPLIT_FRACTION
 
     coarsen = DEFAULT_COARSEN if coarsen is None else coarsen
@@ -118,7 +119,8 @@ def resolve_settings(coarsen=None, waves=None, spread=None, split_fraction=None,
     # numpy scalars are converted first, as before
     ts = check_float("threshold_scale", _or(threshold_scale, DEFAULT_THRESHOLD_SCALE, float), 1.0, 1e30)
     budget = check_float("local_budget", _or(local_budget, DEFAULT_LOCAL_BUDGET, float), 0.0, 1e30)
-    share = check_float("sample_share", _or(sample_share, DEFAULT_SAMPLE_SHARE, float), 0.0, 1.0, open_lo=True)
+    share = check_float("sample_share", _or(sample_share, DEFAULT_SAMPLE_SHARE, float), 0.0, 1.0,
+                        open_lo=True)
     nloc = check_int("local", _or(local, DEFAULT_LOCAL, int), 0)
     q = check_float("quorum", _or(quorum, DEFAULT_QUORUM, float), 0.0, 1.0, open_lo=True)
     min_cl = check_int("min_cluster", _or(min_cluster, DEFAULT_MIN_CLUSTER, int), 0)
