@@ -63,7 +63,9 @@ def test_a_damaged_file_is_compiled_again(store):
     before = dict(_aot.COUNTS)
     out = _aot.Kernel(_scaled, static_argnames=("power",))(x, y, power=3)
     assert _aot.COUNTS["compiled"] == before["compiled"] + 1 and _aot.COUNTS["loaded"] == before["loaded"]
-    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(jnp.sum(x * y)), rtol=1e-6)
+    reference = jax.jit(_scaled, static_argnames=("power",))(x, y, power=3)
+    for u, w in zip(out, reference):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(w))
     assert path.read_bytes() != b"not an executable"
 
 
@@ -79,7 +81,9 @@ def test_a_file_that_loads_but_does_not_run_is_compiled_again(store):
     out = _aot.Kernel(_scaled, static_argnames=("power",))(x[:10], y[:10], power=3)
     assert _aot.COUNTS["rejected"] == before["rejected"] + 1
     assert _aot.COUNTS["compiled"] == before["compiled"] + 1
-    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(jnp.sum(x[:10] * y[:10])), rtol=1e-6)
+    reference = jax.jit(_scaled, static_argnames=("power",))(x[:10], y[:10], power=3)
+    for u, w in zip(out, reference):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(w))
 
 
 def test_threads_compile_a_variant_once(store):
