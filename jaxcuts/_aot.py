@@ -167,7 +167,7 @@ class Kernel:
         """Run a loaded executable once, to completion, on copies of the donated arguments:
         its result, or None (and the file removed) when it does not run, so that a bad file
         costs a compile, never a render."""
-        copy = functools.partial(jax.tree_util.tree_map, lambda x: jax.numpy.array(x, copy=True))
+        copy = functools.partial(jax.tree_util.tree_map, lambda x: jax.device_put(x, may_alias=False))
         trial = tuple(copy(a) if i in self._donate else a for i, a in enumerate(args))
         try:
             return jax.block_until_ready(loaded(*trial, **dynamic))

@@ -72,7 +72,6 @@ import time
 from typing import Callable, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ._frontier import apply_pass, initial_pairs, scatter_initial, select_pass
@@ -251,7 +250,7 @@ class _Search:
         self.extra = extra
         self.vis_fn = vis_fn
         self.clock = clock
-        self.error_ratio = jnp.float32(error_ratio)
+        self.error_ratio = np.float32(error_ratio)
         self.max_cut = int(max_cut)
         self.split_fraction = float(split_fraction)
         self.bound_fn = bound_fn
@@ -284,7 +283,7 @@ class _Search:
         self.passes = 0
         # an Embree-backed visibility: the pass kernels build the shadow rays themselves
         self.tracer = getattr(vis_fn, "tracer", None) if use_visibility else None
-        self.ray_eps = jnp.float32(getattr(vis_fn, "ray_epsilon", 0.0))
+        self.ray_eps = np.float32(getattr(vis_fn, "ray_epsilon", 0.0))
 
     def visible(self, pid, light):
         t0 = time.perf_counter()

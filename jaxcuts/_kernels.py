@@ -104,8 +104,10 @@ def tree_arrays(tree, lights) -> TreeArrays:
     packed[:, PACK_COS] = cols["cone_cos"]
     packed[:, PACK_KIND] = cols["kind"]
     packed[:, PACK_LEAF] = cols["left"] < 0
-    arrays = TreeArrays(**{k: jnp.asarray(v) for k, v in cols.items()}, packed=jnp.asarray(packed),
-                        cols=jnp.asarray(np.ascontiguousarray(packed.T)))
+    # `jax.device_put`, not `jnp.asarray`: with the persistent cache on, `jnp.asarray` of a numpy
+    # array traces and looks up a small `jit(stage)` per shape in every new process
+    arrays = TreeArrays(**{k: jax.device_put(v) for k, v in cols.items()}, packed=jax.device_put(packed),
+                        cols=jax.device_put(np.ascontiguousarray(packed.T)))
     try:
         object.__setattr__(tree, "_jax_arrays", (lights, arrays))
     except (AttributeError, TypeError):  # pragma: no cover - a tree type without a __dict__
@@ -262,8 +264,9 @@ def _pack_points(x, n, wo, albedo, specular, exponent):
 
 
 def _empty_pool(rows: int, extra_shape, extra_dtype) -> Pool:
-    return Pool(point=jnp.zeros((16, rows), jnp.float32),
-                extra=jnp.zeros((rows,) + tuple(extra_shape), extra_dtype))
+    # filled on the host and put: `jnp.zeros` is a small compiled program per shape
+    return Pool(point=jax.device_put(np.zeros((16, rows), np.float32)),
+                extra=jax.device_put(np.zeros((rows,) + tuple(extra_shape), extra_dtype)))
 
 
 def _shadow_rays(x, n, kind, lpos, lnormal, eps):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -274,9 +275,9 @@ def shade_cuts(tree, lights, points, materials, nodes, visible) -> np.ndarray:
              materials.exponent[mat])
     for s in range(0, n, tile):
         e = min(n, s + tile)
-        args = [jnp.asarray(_pad_rows(a[s:e], tile)) for a in attrs]
-        r = _shade_tile(tarr, jnp.asarray(_pad_rows(nodes[s:e], tile, -1)),
-                        jnp.asarray(_pad_rows(visible[s:e], tile, False)), *args)
+        args = [jax.device_put(_pad_rows(a[s:e], tile)) for a in attrs]
+        r = _shade_tile(tarr, jax.device_put(_pad_rows(nodes[s:e], tile, -1)),
+                        jax.device_put(_pad_rows(visible[s:e], tile, False)), *args)
         out[s:e] = np.asarray(r)[:e - s]
     return out
 

@@ -17,8 +17,6 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
     search's own static arguments, so that it reuses the search's compiled kernel (its shadow rays
     are not read). Used for the over-split test and for the samples' needed cuts.
     """
-    import jax.numpy as jnp
-
     from .._cuts import PAIR_CALL, _evaluate_frontier, _pack_points, _pad_rows, tree_arrays
     from .._lights import ORIENTED
 
@@ -41,7 +39,7 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
     for s in range(0, len(r), tile):
         e = min(len(r), s + tile)
         b, _, _ = _evaluate_frontier(tarr, _pad_rows(node[s:e], tile, -1),
-                                     _pad_rows(packed[r[s:e]], tile).T, None, jnp.float32(0),
+                                     _pad_rows(packed[r[s:e]], tile).T, None, np.float32(0),
                                      bound_fn=None, glossy=True, oriented=oriented, rays=True)
         bound[s:e] = np.asarray(b)[:e - s]
     out[r, c] = bound
