@@ -7,7 +7,10 @@ caches, first-call set-up). Each (scene, method) gets a new,
 empty cache directory (``$JAXCUTS_CACHE``: JAX's cache, the kernels' executables, numba's):
 
 - ``first run``: the first process, with empty caches;
-- ``second process``: the same render again in a new process, after the first one filled them.
+- ``second process``: the same render again in a new process, after the first one filled them;
+  ``--processes`` such processes, one after the other, and their median (a warm render varies
+  by more than the loading costs on a shared machine: one process's ``cold - warm`` is noise
+  of a second either way on a 5 s render).
 
 Imports and scene loading are outside both numbers. One process at a time; ``--threads`` sets
 ``JAXCUTS_THREADS`` for them.
@@ -44,7 +47,7 @@ _SCRIPT = textwrap.dedent("""
 _COMPILED = ("jax", "kernels", "numba")
 
 COLUMNS = [("scene", "scene", ""), ("size", "size", ""), ("method", "method", ""),
-           ("first_s", "first run: cold - warm s", ".1f"), ("second_s", "second process: cold - warm s", ".2f"),
+           ("first_s", "first run: cold - warm s", ".1f"), ("second_s", "second process: cold - warm s (median)", ".2f"),
            ("warm_s", "warm render s (median)", ".2f"), ("kernels", "kernels loaded", "d")]
 
 
@@ -76,6 +79,8 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--repeats", type=int, default=3, help="warm renders per process (their median is 'warm')")
+    p.add_argument("--processes", type=int, default=3,
+                   help="second processes per method (the median of their cold - warm counts; default 3)")
     p.add_argument("--threads", type=int, help="JAXCUTS_THREADS for the processes")
     args = p.parse_args(argv)
     rows = []
@@ -89,11 +94,13 @@ def main(argv=None) -> int:
                 if args.threads:
                     env["JAXCUTS_THREADS"] = str(args.threads)
                 first = _process(path, method, args.width, args.height, args.repeats, env)
-                second = _process(path, method, args.width, args.height, args.repeats, env)
+                seconds = [_process(path, method, args.width, args.height, args.repeats, env)
+                           for _ in range(max(1, args.processes))]
+                extra = sorted(s["cold"] - s["warm"] for s in seconds)
                 rows.append(dict(scene=name, size=f"{args.width}x{args.height}", method=method,
-                                 first_s=first["cold"] - first["warm"],
-                                 second_s=second["cold"] - second["warm"], warm_s=second["warm"],
-                                 kernels=second["loaded"], first=first, second=second))
+                                 first_s=first["cold"] - first["warm"], second_s=extra[len(extra) // 2],
+                                 second_all_s=extra, warm_s=sorted(s["warm"] for s in seconds)[len(seconds) // 2],
+                                 kernels=seconds[0]["loaded"], first=first, second=seconds))
                 print(f"  {name} {method}: first run +{rows[-1]['first_s']:.1f} s, "
                       f"second process +{rows[-1]['second_s']:.2f} s", flush=True)
     print()
