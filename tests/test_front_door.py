@@ -68,6 +68,44 @@ def test_render_turns_on_the_compilation_cache_and_a_second_process_uses_it(tmp_
     assert _files(jax_dir) == cached and _files(store) == stored  # and had nothing new to write
 
 
+# A process that renders a shipped scene by each searching method and counts the programs JAX
+# lowered (every jit or eager jnp op not yet in this process's memory lowers once, cache or not).
+LOWERINGS_SCRIPT = textwrap.dedent("""
+    import json
+    import sys
+    import jax
+
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, secs, **kw: lowered.append(name) if name.endswith("jaxpr_to_mlir_module_duration") else None)
+    import jaxcuts as jc
+
+    scene = jc.load_scene(sys.argv[1], width=48, height=36)
+    counts = {}
+    for method in ("lightcuts", "spatial"):
+        n = len(lowered)
+        assert jc.render(scene, method, progress=False).image.max() > 0
+        counts[method] = len(lowered) - n
+    print("counts", json.dumps(counts))
+""")
+
+
+def test_a_second_process_lowers_no_program_at_all(tmp_path):
+    """Its kernels come from the executable store, and nothing on a render's path is an eager
+    `jnp` program (each would be traced and looked up again in every process)."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAXCUTS_CACHE=str(tmp_path / "cache"))
+    for key in ("JAXCUTS_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR"):
+        env.pop(key, None)
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-c", LOWERINGS_SCRIPT, os.path.join(SCENES, "study.toml")],
+                           capture_output=True, text=True, env=env, timeout=600)
+        assert r.returncode == 0, r.stderr
+        runs.append(json.loads(r.stdout.split("counts")[-1]))
+    assert runs[0]["lightcuts"] > 0 and runs[0]["spatial"] > 0  # the first process did lower its kernels
+    assert runs[1] == dict(lightcuts=0, spatial=0)
+
+
 @pytest.mark.parametrize("value", ["0", "off"])
 def test_compile_cache_opt_out_leaves_the_cache_untouched(tmp_path, value):
     counts = _render_process(tmp_path, JAXCUTS_COMPILE_CACHE=value)
