@@ -76,8 +76,12 @@ LOWERINGS_SCRIPT = textwrap.dedent("""
     import jax
 
     lowered = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, secs, **kw: lowered.append(name) if name.endswith("jaxpr_to_mlir_module_duration") else None)
+
+    def listen(name, secs, **kw):
+        if name.endswith("/jaxpr_to_mlir_module_duration"):
+            lowered.append(name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
     import jaxcuts as jc
 
     scene = jc.load_scene(sys.argv[1], width=48, height=36)

@@ -47,7 +47,8 @@ _SCRIPT = textwrap.dedent("""
 _COMPILED = ("jax", "kernels", "numba")
 
 COLUMNS = [("scene", "scene", ""), ("size", "size", ""), ("method", "method", ""),
-           ("first_s", "first run: cold - warm s", ".1f"), ("second_s", "second process: cold - warm s (median)", ".2f"),
+           ("first_s", "first run: cold - warm s", ".1f"),
+           ("second_s", "second process: cold - warm s (median)", ".2f"),
            ("warm_s", "warm render s (median)", ".2f"), ("kernels", "kernels loaded", "d")]
 
 
@@ -97,9 +98,10 @@ def main(argv=None) -> int:
                 seconds = [_process(path, method, args.width, args.height, args.repeats, env)
                            for _ in range(max(1, args.processes))]
                 extra = sorted(s["cold"] - s["warm"] for s in seconds)
+                warm = sorted(s["warm"] for s in seconds)
                 rows.append(dict(scene=name, size=f"{args.width}x{args.height}", method=method,
                                  first_s=first["cold"] - first["warm"], second_s=extra[len(extra) // 2],
-                                 second_all_s=extra, warm_s=sorted(s["warm"] for s in seconds)[len(seconds) // 2],
+                                 second_all_s=extra, warm_s=warm[len(warm) // 2],
                                  kernels=seconds[0]["loaded"], first=first, second=seconds))
                 print(f"  {name} {method}: first run +{rows[-1]['first_s']:.1f} s, "
                       f"second process +{rows[-1]['second_s']:.2f} s", flush=True)
