@@ -40,13 +40,14 @@ RENDER_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _render_process(tmp_path, **env):
+def _render_process(tmp_path, script=RENDER_SCRIPT, args=(), timeout=300, **env):
+    """Run `script` in a new process with `$JAXCUTS_CACHE` in `tmp_path`: its printed counts."""
     full = dict(os.environ, JAX_PLATFORMS="cpu", JAXCUTS_CACHE=str(tmp_path / "cache"))
     for key in ("JAXCUTS_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR"):
         full.pop(key, None)
     full.update(env)
-    r = subprocess.run([sys.executable, "-c", RENDER_SCRIPT], capture_output=True, text=True, env=full,
-                       timeout=300)
+    r = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, env=full,
+                       timeout=timeout)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.split("counts")[-1])
 
@@ -97,15 +98,8 @@ LOWERINGS_SCRIPT = textwrap.dedent("""
 def test_a_second_process_lowers_no_program_at_all(tmp_path):
     """Its kernels come from the executable store, and nothing on a render's path is an eager
     `jnp` program (each would be traced and looked up again in every process)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAXCUTS_CACHE=str(tmp_path / "cache"))
-    for key in ("JAXCUTS_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR"):
-        env.pop(key, None)
-    runs = []
-    for _ in range(2):
-        r = subprocess.run([sys.executable, "-c", LOWERINGS_SCRIPT, os.path.join(SCENES, "study.toml")],
-                           capture_output=True, text=True, env=env, timeout=600)
-        assert r.returncode == 0, r.stderr
-        runs.append(json.loads(r.stdout.split("counts")[-1]))
+    runs = [_render_process(tmp_path, LOWERINGS_SCRIPT, (os.path.join(SCENES, "study.toml"),), timeout=600)
+            for _ in range(2)]
     assert runs[0]["lightcuts"] > 0 and runs[0]["spatial"] > 0  # the first process did lower its kernels
     assert runs[1] == dict(lightcuts=0, spatial=0)
 
