@@ -52,7 +52,9 @@ is therefore about 150 MB at any image size.
 
 *Initial frontiers* (the roots, or `initial_frontier`) are evaluated as flat (point, node) pairs
 of their filled slots only (`_evaluate_frontier`, the passes' column kernel, which also builds
-their shadow rays): padding slots cost neither a ray nor a kernel lane. With
+their shadow rays): padding slots cost neither a ray nor a kernel lane. A search with a custom
+`bound_fn` (the spatial method's corner bound) evaluates them with the pass kernel `_apply`
+instead (`_custom_pairs`), so it compiles one kernel variant for its bound, not two. With
 ``return_cut=True`` the finished frontiers are kept as blocks (node ids and the visibility of
 their representatives) and assembled into ``(n, max cut)`` arrays at the end (`CutResult.cut`,
 `CutResult.cut_visible`); ``count_unsplit=True`` counts, per point, the splits of nodes still in
@@ -773,8 +775,11 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
         r_org = _scratch("ray_org", (npair, 3), np.float32)
         r_dir = _scratch("ray_dir", (npair, 3), np.float32)
         r_len = _scratch("ray_len", npair, np.float32)
-    for flag, lo, hi in ((False, 0, n_diffuse), (True, n_diffuse, npair)):
-        for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL, small_only=s.bound_fn is not None):
+    if s.bound_fn is not None:  # every point glossy (`_Search`): the passes' kernel, below
+        _custom_pairs(s, pi + c0, node0, bp, ep, (r_org, r_dir, r_len) if rays else None)
+    for flag, lo, hi in () if s.bound_fn is not None else ((False, 0, n_diffuse),
+                                                          (True, n_diffuse, npair)):
+        for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
             a, e, k = a + lo, e + lo, e - a
             # the pairs' own point columns (gathered here): the kernel's shapes are the pair
             # chunk's alone, not the chunk of points' (one compilation per point count was
@@ -801,6 +806,43 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
         vis = np.asarray(s.visible(pid[pi], s.rep[node0]), bool)
     scatter_initial(b0.reshape(-1), e0.reshape(3, -1), v0.reshape(-1), flat, bp, ep, vis)
     return _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
+
+
+def _custom_pairs(s: "_Search", point, node, bp, ep, rays):
+    """The flat (point, node) pairs of a search with a custom bound (`point`, `node`: one entry
+    per pair), evaluated by the passes' kernel `_apply` rather than `_evaluate_frontier`: its
+    variant for the bound is compiled anyway, so the search compiles one variant for the bound
+    instead of two (the spatial method's corner bound: about 2 s of a cold render).
+
+    A temporary pool of the search's pool shape holds one row per pair (up to its rows at a time);
+    each call evaluates ``PAIR_CALL / 16`` pairs as the second children of their rows (the first
+    children are empty), so the kernel's shadow rays are the pairs' own. Writes the bounds into
+    `bp`, the estimates (as visible) into `ep` and, given `rays` ``(origin, direction, length)``,
+    the shadow rays into those."""
+    rows_all = POOL_SLOTS // FIRST_CAPACITY  # the pool shape of `_level`
+    size = PAIR_CALL // 16  # the small pair call of the passes (`_pair_chunks`, `small_only`)
+    pts = np.zeros((rows_all, s.point.shape[1]), np.float32)
+    extra = np.zeros((rows_all,) + s.extra.shape[1:], s.extra.dtype)
+    for g0 in range(0, len(point), rows_all):
+        g1 = min(len(point), g0 + rows_all)
+        pts[:g1 - g0] = s.point[point[g0:g1]]
+        extra[:g1 - g0] = s.extra[point[g0:g1]]
+        pool = Pool(point=jax.device_put(pts.T), extra=jax.device_put(extra))
+        for a in range(g0, g1, size):
+            e = min(g1, a + size)
+            k = e - a
+            children = np.full((2, size), -1, np.int32)
+            children[1, :k] = node[a:e]
+            bb, ee, ray = s.clock.jax(
+                _apply, pool, s.tarr, np.arange(a - g0, a - g0 + size, dtype=np.int32) % rows_all,
+                children, s.ray_eps, bound_fn=s.bound_fn, glossy=True, oriented=s.oriented,
+                rays=rays is not None)
+            bp[a:e] = np.asarray(bb)[1, :k]
+            for c in range(3):
+                ep[c, a:e] = np.asarray(ee[c])[1, :k]
+            if rays is not None:
+                for out, r in zip(rays, ray):
+                    out[a:e] = np.asarray(r)[:k]
 
 
 def _assemble_cuts(s: "_Search", npts: int):

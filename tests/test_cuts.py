@@ -370,6 +370,42 @@ def test_kernel_built_rays_match_the_tracer(scene):
     np.testing.assert_array_equal(plain.cut_visible[same], fast.cut_visible[same])
 
 
+def test_a_custom_bound_evaluates_its_initial_pairs_with_the_pass_kernel(scene, monkeypatch):
+    """A search with a custom `bound_fn` evaluates its initial frontiers with the passes' kernel
+    (`_custom_pairs`), in groups of its pool's rows: it never compiles `_evaluate_frontier` for
+    the bound. With the default bound times one, it finds the cuts the default search finds, with
+    the same shadow rays (the pairs' own, built by the kernel)."""
+    from jaxcuts import _cuts
+    from jaxcuts._embree import LightVisibility
+
+    calls = []
+    frontier_kernel = _cuts._evaluate_frontier
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs["bound_fn"])
+        return frontier_kernel(*args, **kwargs)
+
+    spy._cache_size = frontier_kernel._cache_size
+    monkeypatch.setattr(_cuts, "_evaluate_frontier", spy)
+    monkeypatch.setattr(_cuts, "POOL_SLOTS", 1 << 16)  # pools of 1,024 rows: three groups of pairs
+    tree = tree_for(scene, 0)
+    pts = _sample_points(scene, 400, seed=6)
+    vis = LightVisibility(tracer_for(scene), scene.lights)
+    frontier = np.tile(_root_children(tree)[None], (len(pts), 1))
+    assert frontier.size > 2 * 1024
+    kw = dict(initial_frontier=frontier, return_cut=True)
+    ref = search(tree, scene.lights, pts, scene.material_table, vis, **kw)
+    assert calls and all(b is None for b in calls)
+    calls.clear()
+    res = search(tree, scene.lights, pts, scene.material_table, vis, bound_fn=_scaled_bound,
+                 point_extra=np.ones((len(pts), 1), np.float32), **kw)
+    assert calls == []
+    np.testing.assert_array_equal(res.cut, ref.cut)
+    np.testing.assert_array_equal(res.cut_visible, ref.cut_visible)
+    np.testing.assert_array_equal(res.shadow_rays, ref.shadow_rays)
+    np.testing.assert_allclose(res.radiance, ref.radiance, rtol=1e-6)
+
+
 def test_host_loops_are_compiled_into_the_jaxcuts_cache(tmp_path):
     """The numba loops of a pass cache their machine code under ``$JAXCUTS_CACHE/numba`` (next to
     JAX's): a fresh cache directory gives a cold compile, and the README's cold timings mean it."""
