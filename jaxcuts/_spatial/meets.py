@@ -221,10 +221,11 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     return rows, group, kc[row]
 
 
-@njit
+@njit(inline=True)
 def _sort_prefix(a, n):
     """Sort ``a[:n]`` in place (Shell's sort, Ciura's gaps): numba's own ``ndarray.sort`` costs
-    a quicksort compilation per dtype (about 3 s each on a cold cache) for rows of at most a cut."""
+    a quicksort compilation per dtype (about 3 s each on a cold cache) for rows of at most a cut.
+    Inlined into its two callers: compiled on its own it added about 0.15 s to a first run."""
     for gap in (701, 301, 132, 57, 23, 10, 4, 1):
         for i in range(gap, n):
             v = a[i]
