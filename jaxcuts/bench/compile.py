@@ -120,7 +120,7 @@ def main(argv=None) -> int:
                            for _ in range(max(1, args.processes))]
                 first = [f["cold"] - f["warm"] for f in firsts[method]]
                 over = None
-                if "lightcuts" in firsts:
+                if "lightcuts" in firsts and method != "lightcuts":
                     over = _median([a - (b["cold"] - b["warm"]) for a, b in zip(first, firsts["lightcuts"])])
                 extra = sorted(s["cold"] - s["warm"] for s in seconds)
                 rows.append(dict(scene=name, size=f"{args.width}x{args.height}", method=method,
