@@ -261,7 +261,8 @@ class _Search:
         if bound_fn is not None:
             # a custom bound (the spatial method's initial cuts, a few points) takes the glossy
             # kernel for every point, exact for diffuse ones too, and only the small pair calls
-            # (`_pair_chunks`): two compilations instead of eight
+            # (`_pair_chunks`), its initial pairs included (`_custom_pairs`): one compilation
+            # instead of eight
             self.point_glossy[:] = True
         self.oriented = bool(np.any(np.asarray(tree.kind) == ORIENTED))
         self.use_visibility = bool(use_visibility)

@@ -9,7 +9,10 @@ the variant's. Accuracy (``--pixels`` > 0): mean and p95 relative luminance erro
 sum on the same sampled hit pixels for every configuration.
 
 Variants are given as ``NAME:key=value,key=value`` (``default`` alone: the defaults), e.g.
-``--variants default noprune:prune=false fixed8:local_budget=0``.
+``--variants default noprune:prune=false fixed8:local_budget=0``. A variant with
+``count_over_split=true`` also reports its over-split (nodes a point, the statistic
+``over_split_mean``); that count runs inside its timed render, so compare such variants' times
+only with each other.
 """
 
 from __future__ import annotations
@@ -72,7 +75,7 @@ def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, 
         row = dict(scene=scene.name, resolution=f"{scene.camera.width}x{scene.camera.height}",
                    variant=n, options=o, time_s=t, times=times[n], a_over_b=a / t,
                    steps=res.stats["search_steps_mean"], cut=res.stats["cut_size_mean"],
-                   clusters=res.stats.get("clusters"),
+                   clusters=res.stats.get("clusters"), over_split=res.stats.get("over_split_mean"),
                    stages={k: v for k, v in res.stats.items() if k.startswith("time_")})
         if exact is not None:
             e = error_stats(res.image.reshape(-1, 3)[px], exact)
@@ -83,7 +86,8 @@ def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, 
 
 COLUMNS = [("scene", "scene", ""), ("resolution", "size", ""), ("variant", "variant", ""),
            ("time_s", "s (median)", ".3f"), ("a_over_b", "LC s / s", ".3f"), ("steps", "steps", ".1f"),
-           ("cut", "cut", ".1f"), ("err", "err", ".2%"), ("p95", "p95", ".2%")]
+           ("cut", "cut", ".1f"), ("over_split", "over-split", ".2f"), ("err", "err", ".2%"),
+           ("p95", "p95", ".2%")]
 
 
 def main(argv=None) -> int:
