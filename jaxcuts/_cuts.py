@@ -754,7 +754,7 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
     evaluated (as visible); the kernels also build the shadow rays, and blocked estimates are
     zeroed afterwards (`scatter_initial`).
     """
-    clock, extra, use_visibility = s.clock, s.extra, s.use_visibility
+    clock, use_visibility = s.clock, s.use_visibility
     nc = len(raw)
     pid = np.arange(c0, c0 + nc)
     fr, cnt0, pi, flat, node0, n_diffuse = initial_pairs(
@@ -776,10 +776,11 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
         r_org = _scratch("ray_org", (npair, 3), np.float32)
         r_dir = _scratch("ray_dir", (npair, 3), np.float32)
         r_len = _scratch("ray_len", npair, np.float32)
-    if s.bound_fn is not None:  # every point glossy (`_Search`): the passes' kernel, below
+    runs = ((False, 0, n_diffuse), (True, n_diffuse, npair))  # (glossy, first pair, end)
+    if s.bound_fn is not None:  # every point glossy (`_Search`): the passes' kernel
         _custom_pairs(s, pi + c0, node0, bp, ep, (r_org, r_dir, r_len) if rays else None)
-    for flag, lo, hi in () if s.bound_fn is not None else ((False, 0, n_diffuse),
-                                                          (True, n_diffuse, npair)):
+        runs = ()
+    for flag, lo, hi in runs:
         for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
             a, e, k = a + lo, e + lo, e - a
             # the pairs' own point columns (gathered here): the kernel's shapes are the pair
@@ -788,9 +789,8 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
             rows = pi[a:e] + c0
             bb, ee, ray = clock.jax(
                 _evaluate_frontier, s.tarr, _pad_rows(node0[a:e], size, -1),
-                _pad_rows(s.point[rows], size).T, _pad_rows(extra[rows], size)
-                if s.bound_fn is not None else None, s.ray_eps,
-                bound_fn=s.bound_fn, glossy=flag, oriented=s.oriented, rays=rays)
+                _pad_rows(s.point[rows], size).T, None, s.ray_eps,
+                bound_fn=None, glossy=flag, oriented=s.oriented, rays=rays)
             bp[a:e] = np.asarray(bb)[:k]
             for c in range(3):
                 ep[c, a:e] = np.asarray(ee[c])[:k]

@@ -8,8 +8,8 @@ empty cache directory (``$JAXCUTS_CACHE``: JAX's cache, the kernels' executables
 
 - ``first run``: a process with empty caches; ``--first-runs`` such processes, each with a cache
   of its own, the methods taking turns (one process of each method, then the next round), and
-  their median (a first run of the study at 160x120 moved by 5-10 s between processes on a busy
-  2-core machine, more than the difference between two methods);
+  their median (single first runs of the study moved by 3-6 s between processes on this 2-core
+  machine, as much as the difference between two methods);
 - ``second process``: the same render again in a new process, after the last first run filled
   its cache; ``--processes`` such processes, one after the other, and their median (a warm render
   varies by more than the loading costs on a shared machine: one process's ``cold - warm`` is
