@@ -820,7 +820,8 @@ def _custom_pairs(s: "_Search", point, node, bp, ep, rays):
     children are empty), so the kernel's shadow rays are the pairs' own. Writes the bounds into
     `bp`, the estimates (as visible) into `ep` and, given `rays` ``(origin, direction, length)``,
     the shadow rays into those."""
-    rows_all = POOL_SLOTS // FIRST_CAPACITY  # the pool shape of `_level`
+    s.ensure_pool(POOL_SLOTS // FIRST_CAPACITY)  # as `_level` does: the pool the passes use
+    rows_all = s.pool.point.shape[1]
     size = PAIR_CALL // 16  # the small pair call of the passes (`_pair_chunks`, `small_only`)
     pts = np.zeros((rows_all, s.point.shape[1]), np.float32)
     extra = np.zeros((rows_all,) + s.extra.shape[1:], s.extra.dtype)
@@ -835,7 +836,7 @@ def _custom_pairs(s: "_Search", point, node, bp, ep, rays):
             children = np.full((2, size), -1, np.int32)
             children[1, :k] = node[a:e]
             bb, ee, ray = s.clock.jax(
-                _apply, pool, s.tarr, np.arange(a - g0, a - g0 + size, dtype=np.int32) % rows_all,
+                _apply, pool, s.tarr, np.arange(a - g0, a - g0 + size, dtype=np.int32),
                 children, s.ray_eps, bound_fn=s.bound_fn, glossy=True, oriented=s.oriented,
                 rays=rays is not None)
             bp[a:e] = np.asarray(bb)[1, :k]
