@@ -16,6 +16,7 @@ _EXPORTS = {
     # scenes
     "Scene": "_scene", "Mesh": "_scene", "Camera": "_scene", "Diffuse": "_scene", "BlinnPhong": "_scene",
     "SceneError": "_errors", "load_scene": "_loader",
+    "from_mitsuba": "_mitsuba", "to_mitsuba": "_mitsuba",
     # lights
     "Lights": "_lights", "OMNI": "_lights", "ORIENTED": "_lights", "DIRECTIONAL": "_lights",
     "AREA": "_lights", "ENVIRONMENT": "_lights", "VPL": "_lights",
@@ -66,6 +67,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ._io import OUTPUT_FORMATS, read_exr, read_pfm, save_result, tonemap, write_exr, write_pfm, write_png
     from ._lights import AREA, DIRECTIONAL, ENVIRONMENT, OMNI, ORIENTED, VPL, Lights
     from ._loader import load_scene
+    from ._mitsuba import from_mitsuba, to_mitsuba
     from ._radiometry import luminance
     from ._render import CutSet, GBuffer, RenderResult, ShadingPoints, render
     from ._report import report

@@ -42,7 +42,7 @@ COUNTS = {"loaded": 0, "compiled": 0, "stored": 0, "rejected": 0}
 
 #: Parts of the package that no kernel traces (the command line, benchmarks, sweeps): editing
 #: them keeps the store.
-_UNTRACED = ("bench", "_batch", "cli.py", "__main__.py")
+_UNTRACED = ("bench", "_batch", "cli.py", "__main__.py", "_parallel.py")
 
 _store_dir: Path | None = None
 _store_checked = False

@@ -12,7 +12,11 @@ lights) and the directions `wi` from `x` into `B`:
 
 - ``G_upper``: omni ``1 / dmin^2`` (`dmin`: distance from `x` to `B`); oriented ``cos_e / dmin^2``
   with `cos_e` an upper bound of the emission cosine ``max(0, -m . wi)`` over every normal `m` of
-  the cluster's normal cone and every `wi`; directional ``1``.
+  the cluster's normal cone and every `wi`; directional ``1``. Lights with a bound distance
+  (`Lights.min_distance`, docs/design.md §1) have ``G_i <= cos_e / max(d_i^2, r_i^2)``, so with
+  ``r_C`` the least `r_i` of the cluster (`NodeData.min_d2` holds ``r_C^2``) ``dmin^2`` becomes
+  ``max(dmin^2, r_C^2)``: still an upper bound, finite even for a point inside the box when
+  ``r_C > 0``, and the unbounded one wherever the cluster holds an unbounded light.
 - ``M_upper``: the BRDF times the receiver cosine, bounded over `wi`: diffuse
   ``albedo / pi * maxcos`` with ``maxcos >= max(0, n . wi)``; Blinn-Phong adds
   ``specular (e + 8) / (8 pi) maxcos_h^e maxcos`` with ``maxcos_h >= n . h``,
@@ -52,7 +56,7 @@ import jax
 import jax.numpy as jnp
 
 from ._lights import DIRECTIONAL, ORIENTED
-from ._radiometry import LUMA
+from ._radiometry import LUMA, bounded_distance2
 
 SAFETY = 1.0 + 2.0 ** -12
 
@@ -82,6 +86,7 @@ class NodeData(NamedTuple):
     cone_axis: jnp.ndarray  # (..., 3)
     cone_cos: jnp.ndarray  # (...,)
     intensity: jnp.ndarray  # (..., 3) summed RGB
+    min_d2: jnp.ndarray | None = None  # (...,) least squared bound distance; None: unbounded scene
 
 
 # Minimum and maximum as selects: XLA:CPU lowers jnp.minimum / jnp.maximum to NaN-propagating
@@ -237,8 +242,8 @@ def distance2_to_box(x, bbox_min, bbox_max):
     return _distance2_to_box(_v(x), _v(bbox_min), _v(bbox_max))
 
 
-def _G_upper(x, kind, lo, hi, cone_axis, cone_cos):
-    d2 = _distance2_to_box(x, lo, hi)
+def _G_upper(x, kind, lo, hi, cone_axis, cone_cos, min_d2=None):
+    d2 = bounded_distance2(_distance2_to_box(x, lo, hi), min_d2)
     # Directions from the lights to x: the box x - B; the emission cosine is m . (x - p) / |x - p|
     # with m within the cone's half-angle of its axis.
     cos_gamma = _max_cos_box(cone_axis, _sub(x, hi), _sub(x, lo))
@@ -248,18 +253,19 @@ def _G_upper(x, kind, lo, hi, cone_axis, cone_cos):
     return jnp.where(kind == DIRECTIONAL, 1.0, g)
 
 
-def G_upper(x, kind, bbox_min, bbox_max, cone_axis, cone_cos):
+def G_upper(x, kind, bbox_min, bbox_max, cone_axis, cone_cos, min_d2=None):
     """Upper bound of the geometric term `G` over a cluster (Lightcuts §4.1).
 
     omni ``1 / dmin^2``; oriented ``cos_e / dmin^2``; directional ``1``; ``+inf`` for a point
-    inside (or on) the box of a point-light cluster.
+    inside (or on) the box of a point-light cluster. With `min_d2` (the cluster's least squared
+    bound distance, see the module docstring) ``dmin^2`` is ``max(dmin^2, min_d2)``.
 
     **Arguments:** `x` (..., 3); the node's `kind`, box, normal cone (axis, cosine of the
-    half-angle; -1 is the whole sphere).
+    half-angle; -1 is the whole sphere); `min_d2` (...,) or None.
 
     **Returns:** (...,) float32.
     """
-    return _G_upper(_v(x), kind, _v(bbox_min), _v(bbox_max), _v(cone_axis), cone_cos)
+    return _G_upper(_v(x), kind, _v(bbox_min), _v(bbox_max), _v(cone_axis), cone_cos, min_d2)
 
 
 def _cosines(x, n, wo, kind, bbox_min, bbox_max, glossy=True):
@@ -321,18 +327,18 @@ def M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max):
 
 
 def _bound_channels(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max, cone_axis,
-                    cone_cos, intensity):
+                    cone_cos, intensity, min_d2=None):
     x, n, wo = _v(x), _v(n), _v(wo)
     lo, hi = _v(bbox_min), _v(bbox_max)
     m = _M_upper(x, n, wo, _v(albedo), _v(specular), exponent, kind, lo, hi)
-    g = _G_upper(x, kind, lo, hi, _v(cone_axis), cone_cos)
+    g = _G_upper(x, kind, lo, hi, _v(cone_axis), cone_cos, min_d2)
     inten = _v(intensity)
     return tuple(m[k] * inten[k] for k in range(3)), g
 
 
 def error_bound_components(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
                            cone_axis, cone_cos, intensity, *, glossy: bool = True,
-                           oriented: bool = True):
+                           oriented: bool = True, min_d2=None):
     """`error_bound` with every vector given as a tuple of its three components.
 
     The form the cut search's kernels use: on flat 1-D components XLA:CPU fuses the whole bound
@@ -340,12 +346,13 @@ def error_bound_components(x, n, wo, albedo, specular, exponent, kind, bbox_min,
     several times slower). Static flags drop work that cannot matter: ``glossy=False`` when every
     material has zero specular (the lobe term vanishes), ``oriented=False`` when no node is
     oriented (the emission cosine is 1). With both True it equals `error_bound` exactly.
+    `min_d2`: the nodes' least squared bound distance (`NodeData.min_d2`), None when unbounded.
     """
     m = _M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max, glossy)
     if oriented:
-        g = _G_upper(x, kind, bbox_min, bbox_max, cone_axis, cone_cos)
+        g = _G_upper(x, kind, bbox_min, bbox_max, cone_axis, cone_cos, min_d2)
     else:
-        d2 = _distance2_to_box(x, bbox_min, bbox_max)
+        d2 = bounded_distance2(_distance2_to_box(x, bbox_min, bbox_max), min_d2)
         inside = d2 <= 0
         g = jnp.where(inside, jnp.inf, 1.0 / jnp.where(inside, 1.0, d2))
         g = jnp.where(kind == DIRECTIONAL, 1.0, g)
@@ -360,20 +367,22 @@ def _times_g(mi, g):
 
 
 def error_bound_rgb(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max, cone_axis,
-                    cone_cos, intensity):
+                    cone_cos, intensity, min_d2=None):
     """``M_upper * G_upper * I_C`` per channel (RGB), `+inf` where `G_upper` is infinite and the
-    cluster can contribute, 0 where it cannot (no NaN). Leaves are *not* special-cased here."""
+    cluster can contribute, 0 where it cannot (no NaN). Leaves are *not* special-cased here.
+    `min_d2`: see `G_upper`."""
     mi, g = _bound_channels(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
-                            cone_axis, cone_cos, intensity)
+                            cone_axis, cone_cos, intensity, min_d2)
     return jnp.stack(jnp.broadcast_arrays(*(_times_g(c, g) for c in mi)), axis=-1)
 
 
 def error_bound(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max, cone_axis, cone_cos,
-                intensity):
+                intensity, min_d2=None):
     """The luminance of `error_bound_rgb`: the quantity compared with
-    ``error_ratio * Y(estimate)`` by the cut search. Leaves are not special-cased here."""
+    ``error_ratio * Y(estimate)`` by the cut search. Leaves are not special-cased here.
+    `min_d2`: see `G_upper`."""
     mi, g = _bound_channels(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
-                            cone_axis, cone_cos, intensity)
+                            cone_axis, cone_cos, intensity, min_d2)
     y = LUMA[0] * mi[0] + LUMA[1] * mi[1] + LUMA[2] * mi[2]
     return _times_g(y, g)
 
@@ -385,4 +394,4 @@ def node_error_bound(pt: PointData, nd: NodeData):
     an upper bound in luminance; the search sets it to 0 at the leaves itself.
     """
     return error_bound(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, nd.kind, nd.bbox_min,
-                       nd.bbox_max, nd.cone_axis, nd.cone_cos, nd.intensity)
+                       nd.bbox_max, nd.cone_axis, nd.cone_cos, nd.intensity, nd.min_d2)

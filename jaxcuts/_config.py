@@ -108,3 +108,23 @@ def njit(fn=None, *, inline: bool = False):
     if not os.environ.get("NUMBA_CACHE_DIR"):
         numba.config.CACHE_DIR = str(cache_dir() / "numba")
     return numba.njit(cache=True, nogil=True, inline="always" if inline else "never")(fn)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (``len(os.sched_getaffinity(0))``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def worker_env(threads: int = 1) -> dict:
+    """The environment of a worker process given `threads` cores: ``JAXCUTS_THREADS`` Embree
+    threads and, for one, a single-threaded XLA (flags that XLA reads when JAX starts). Both a
+    render's workers (`jaxcuts._parallel`) and a sweep's (`jaxcuts._batch.engines`) start so."""
+    env = {"JAXCUTS_THREADS": str(threads)}
+    if threads == 1:
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "intra_op_parallelism_threads" not in flags:
+            env["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+    return env

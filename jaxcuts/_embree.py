@@ -25,13 +25,10 @@ _CHUNK = 1 << 15
 
 def num_threads() -> int:
     """Threads used for tracing: ``$JAXCUTS_THREADS`` or the number of usable cores."""
+    from ._config import usable_cores
+
     env = os.environ.get("JAXCUTS_THREADS")
-    if env:
-        return max(1, int(env))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return max(1, os.cpu_count() or 1)
+    return max(1, int(env)) if env else usable_cores()
 
 
 @dataclasses.dataclass
@@ -68,6 +65,7 @@ class Tracer:
 
     def __init__(self, scene):
         tris, self.face_material, self.corner_normals = scene.geometry()
+        self._texel = scene.texel_material  # textured meshes: the texel under each hit (Mesh.texture)
         self.triangles = tris
         e1 = tris[:, 1] - tris[:, 0]
         e2 = tris[:, 2] - tris[:, 0]
@@ -164,7 +162,8 @@ class Tracer:
             position=np.where(zero, 0, pos).astype(np.float32),
             normal=np.where(zero, 0, ns).astype(np.float32),
             geometric_normal=np.where(zero, 0, ng).astype(np.float32),
-            material=np.where(hit, self.face_material[prim], -1).astype(np.int32),
+            material=self._texel(prim, hits.u, hits.v,
+                                 np.where(hit, self.face_material[prim], -1).astype(np.int32)),
             hit=hit,
         )
 
@@ -217,6 +216,18 @@ class Tracer:
     def reset_stats(self):
         self.rays_traced = 0
         self.seconds = 0.0
+
+    def set_threads(self, threads: int) -> int:
+        """Trace with `threads` threads from now on (a render with ``workers=N`` traces its camera
+        rays with N, docs/design.md §8); returns the previous count."""
+        old = self.threads
+        threads = max(1, int(threads))
+        if threads != old:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+            self.threads = threads
+            self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        return old
 
 
 class LightVisibility:

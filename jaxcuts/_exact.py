@@ -23,10 +23,12 @@ LIGHT_TILE = 2048
 
 
 @kernel
-def _tile(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lint):
-    """Unshadowed contributions of a tile, `(points, lights, 3)`."""
+def _tile(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lint, lmin_d2=None):
+    """Unshadowed contributions of a tile, `(points, lights, 3)`; `lmin_d2` the lights' squared
+    bound distances (None: no light of the scene is bounded)."""
     return contribution(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],
-                        exponent[:, None], kind[None], lpos[None], lnormal[None], lint[None])
+                        exponent[:, None], kind[None], lpos[None], lnormal[None], lint[None],
+                        1.0, None if lmin_d2 is None else lmin_d2[None])
 
 
 def _pad(a, size, value=0):
@@ -44,10 +46,13 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
     out = np.zeros((n, 3), np.float64)
     rays = 0
     t_shade = t_vis = t_acc = 0.0
+    columns = [lights.kind, lights.position, lights.normal, lights.intensity]
+    if lights.bounded:  # docs/design.md §1, the VPL bound
+        columns.append(np.square(lights.min_distance.astype(np.float64)).astype(np.float32))
+    nc = len(columns)
     lk = [_pad(a[i:i + LIGHT_TILE], LIGHT_TILE)
-          for i in range(0, len(lights), LIGHT_TILE)
-          for a in (lights.kind, lights.position, lights.normal, lights.intensity)]
-    light_tiles = [tuple(lk[j:j + 4]) for j in range(0, len(lk), 4)]
+          for i in range(0, len(lights), LIGHT_TILE) for a in columns]
+    light_tiles = [tuple(lk[j:j + nc]) for j in range(0, len(lk), nc)]
     bar = tqdm(total=n, desc="exact", unit="pt", disable=not progress, leave=False)
     for s in range(0, n, POINT_TILE):
         e = min(s + POINT_TILE, n)
@@ -59,9 +64,9 @@ def exact_radiance(scene, tracer, points, *, progress: bool = False) -> tuple[np
         alb = _pad(mt.albedo[mat], POINT_TILE)
         spec = _pad(mt.specular[mat], POINT_TILE)
         expo = _pad(mt.exponent[mat], POINT_TILE)
-        for li, (kind, lpos, lnrm, lint) in enumerate(light_tiles):
+        for li, tile in enumerate(light_tiles):
             t0 = time.perf_counter()
-            c = np.asarray(_tile(x, nn, wo, alb, spec, expo, kind, lpos, lnrm, lint))[:m]
+            c = np.asarray(_tile(x, nn, wo, alb, spec, expo, *tile))[:m]
             t_shade += time.perf_counter() - t0
             t0 = time.perf_counter()
             pi, lj = np.nonzero(c.max(axis=2) > 0)

@@ -19,7 +19,7 @@ import numpy as np
 from ._aot import kernel
 from ._bounds import NodeData, PointData, _fmax, error_bound_components, node_error_bound
 from ._lights import DIRECTIONAL, ORIENTED
-from ._radiometry import contribution
+from ._radiometry import bounded_distance2, contribution
 
 
 # --------------------------------------------------------------------------------------------
@@ -51,6 +51,12 @@ class TreeArrays(NamedTuple):
     search kernels gather from: a gather per column gives XLA:CPU 1-D operands, on which it
     vectorizes the bound (a row gather is one load per node, but the columns of the gathered rows are
     strided and the fused bound then runs scalar code: 2-3x slower, measured on the temple).
+
+    `clamp` ``(2, M)`` float32, only when some light has a bound distance (`Lights.min_distance`,
+    docs/design.md §1): per node the squared bound distance of its representative (row 0, for the
+    estimate) and the least over its lights (row 1, for ``G_upper``); None otherwise, so that an
+    unbounded scene's kernels are the very programs they were before the bound existed (the
+    pytree's structure is part of every kernel's cache key).
     """
 
     kind: jnp.ndarray
@@ -66,6 +72,7 @@ class TreeArrays(NamedTuple):
     lnormal: jnp.ndarray
     packed: jnp.ndarray
     cols: jnp.ndarray
+    clamp: jnp.ndarray | None = None
 
 
 # Columns of `TreeArrays.packed`.
@@ -104,10 +111,19 @@ def tree_arrays(tree, lights) -> TreeArrays:
     packed[:, PACK_COS] = cols["cone_cos"]
     packed[:, PACK_KIND] = cols["kind"]
     packed[:, PACK_LEAF] = cols["left"] < 0
+    clamp = None
+    if lights.bounded:
+        from ._tree import node_minimum
+
+        d2 = np.square(np.asarray(lights.min_distance, np.float64)).astype(np.float32)
+        clamp = np.zeros((2, size), np.float32)
+        clamp[0, :m] = d2[rep]
+        clamp[1, :m] = node_minimum(tree, d2)
+        clamp = jax.device_put(clamp)
     # `jax.device_put`, not `jnp.asarray`: with the persistent cache on, `jnp.asarray` of a numpy
     # array traces and looks up a small `jit(stage)` per shape in every new process
     arrays = TreeArrays(**{k: jax.device_put(v) for k, v in cols.items()}, packed=jax.device_put(packed),
-                        cols=jax.device_put(np.ascontiguousarray(packed.T)))
+                        cols=jax.device_put(np.ascontiguousarray(packed.T)), clamp=clamp)
     try:
         object.__setattr__(tree, "_jax_arrays", (lights, arrays))
     except (AttributeError, TypeError):  # pragma: no cover - a tree type without a __dict__
@@ -129,24 +145,29 @@ def evaluate_nodes(tree: TreeArrays, node, pt: PointData, visible, bound_fn=None
         return row[..., c:c + k] if k > 1 else row[..., c]
 
     kind = col(PACK_KIND, 1).astype(jnp.int32)
+    rep_d2 = node_d2 = None
+    if tree.clamp is not None:
+        rep_d2, node_d2 = tree.clamp[0][jnp.maximum(node, 0)], tree.clamp[1][jnp.maximum(node, 0)]
     nd = NodeData(kind, col(PACK_BMIN), col(PACK_BMAX), col(PACK_AXIS), col(PACK_COS, 1),
-                  col(PACK_I))
+                  col(PACK_I), node_d2)
     empty = node < 0
     bound = bound_fn(pt, nd)
     bound = jnp.where(empty | (col(PACK_LEAF, 1) > 0), 0.0, bound)
     est = contribution(pt.x, pt.n, pt.wo, pt.albedo, pt.specular, pt.exponent, kind, col(PACK_LPOS),
-                       col(PACK_LNRM), nd.intensity, jnp.asarray(visible, jnp.float32))
+                       col(PACK_LNRM), nd.intensity, jnp.asarray(visible, jnp.float32), rep_d2)
     est = jnp.where(empty[..., None], 0.0, est)
     return bound, est
 
 
 def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, intensity,
-                         visible, *, glossy: bool = True):
+                         visible, *, glossy: bool = True, min_d2=None):
     """`jaxcuts._radiometry.contribution` written on component tuples (same operations, same
     order), for the flat kernels of the search; returns the three channels.
 
     ``glossy=False`` (every material has zero specular) drops the lobe, which is then exactly 0.
-    Tests check that it agrees with `contribution` to float32 rounding.
+    `min_d2`: the representative's squared bound distance, through the radiometry's own
+    `jaxcuts._radiometry.bounded_distance2` (None: unbounded). Tests check that it agrees with
+    `contribution` to float32 rounding, with and without the bound.
     """
     def dot(a, b):
         return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -156,6 +177,7 @@ def _estimate_components(x, n, wo, albedo, specular, exponent, kind, lpos, lnorm
     inv_d = jnp.where(d2 > 0, 1.0 / jnp.sqrt(_fmax(d2, 1e-30)), 0.0)
     directional = kind == DIRECTIONAL
     wi = tuple(jnp.where(directional, lnormal[k], to[k] * inv_d) for k in range(3))
+    d2 = bounded_distance2(d2, min_d2)
     inv_d2 = jnp.where(d2 > 0, 1.0 / _fmax(d2, 1e-30), 0.0)
     emit = jnp.where(kind == ORIENTED, _fmax(-dot(lnormal, wi), 0.0), 1.0)
     g = jnp.where(directional, 1.0, emit * inv_d2)
@@ -193,7 +215,10 @@ def _tree_columns(tree: TreeArrays, node, oriented: bool, custom: bool):
     which.update(kind=PACK_KIND, leaf=PACK_LEAF)
     if oriented or custom:
         which.update({f"axis{k}": PACK_AXIS + k for k in range(3)}, cos=PACK_COS)
-    return _gather_columns(tree.cols, nd, which)
+    cols = _gather_columns(tree.cols, nd, which)
+    if tree.clamp is not None:  # the bound distances: representative's, node's least
+        cols.update(_gather_columns(tree.clamp, nd, dict(rep_d2=0, node_d2=1)))
+    return cols
 
 
 def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glossy: bool,
@@ -203,8 +228,9 @@ def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glos
     `bound_fn`), `visible` (S,). The default bound and the estimate run on 1-D components (see
     `jaxcuts._bounds.error_bound_components`); a custom `bound_fn` gets the usual `PointData` /
     `NodeData` arrays, unless it has a ``components`` attribute: that function then gets the
-    components, in `error_bound_components`' order, and `extra` (the spatial method's corner
-    bound, `jaxcuts._spatial.initial.cell_corner_bound`).
+    components, in `error_bound_components`' order, `extra` (the spatial method's corner
+    bound, `jaxcuts._spatial.initial.cell_corner_bound`) and ``min_d2``, the nodes' least squared
+    bound distance (None when no light is bounded; `TreeArrays.clamp`).
 
     **Returns:** bound ``S``, estimate: a tuple of three ``S`` arrays (R, G, B); with
     `return_columns`, also the dict of the tree columns gathered at `node`.
@@ -220,23 +246,25 @@ def _evaluate_flat(tree: TreeArrays, node, pcols, extra, visible, bound_fn, glos
         axis = vec("axis") if oriented else (0.0, 0.0, 1.0)
         bound = error_bound_components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
                                        vec("bmax"), axis, cols.get("cos", 1.0), vec("i"),
-                                       glossy=glossy, oriented=oriented)
+                                       glossy=glossy, oriented=oriented, min_d2=cols.get("node_d2"))
     elif getattr(bound_fn, "components", None) is not None:  # the same bound on components
         bound = bound_fn.components(x, n, wo, albedo, specular, exponent, kind, vec("bmin"),
-                                    vec("bmax"), vec("axis"), cols["cos"], vec("i"), extra)
+                                    vec("bmax"), vec("axis"), cols["cos"], vec("i"), extra,
+                                    min_d2=cols.get("node_d2"))
     else:
         shape = jnp.shape(node)
         stack = lambda v: jnp.broadcast_to(jnp.stack(jnp.broadcast_arrays(*v), -1), shape + (3,))  # noqa: E731
         pt = PointData(stack(x), stack(n), stack(wo), stack(albedo), stack(specular),
                        jnp.broadcast_to(exponent, shape), extra)
+        node_d2 = cols.get("node_d2")
         nd = NodeData(kind, stack(vec("bmin")), stack(vec("bmax")), stack(vec("axis")), cols["cos"],
-                      stack(vec("i")))
+                      stack(vec("i")), None if node_d2 is None else jnp.broadcast_to(node_d2, shape))
         bound = bound_fn(pt, nd)
     empty = node < 0
     bound = jnp.where(empty | (cols["leaf"] > 0), 0.0, bound)
     est = _estimate_components(x, n, wo, albedo, specular, exponent, kind, vec("lpos"),
                                vec("lnrm"), vec("i"), jnp.asarray(visible, jnp.float32),
-                               glossy=glossy)
+                               glossy=glossy, min_d2=cols.get("rep_d2"))
     est = tuple(jnp.where(empty, 0.0, c) for c in est)
     return (bound, est, cols) if return_columns else (bound, est)
 

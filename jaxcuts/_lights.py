@@ -8,6 +8,11 @@
 
 `origin` records where a light came from (explicit, area-light sample, environment direction or
 VPL), for statistics only: the renderer treats every light by its kind alone.
+
+`min_distance` (0: none) bounds a point light's geometric term: its ``1 / d^2`` becomes
+``1 / max(d^2, min_distance^2)`` (docs/design.md §1, *the VPL bound*; `jaxcuts._radiometry`).
+Instant radiosity sets it on its VPLs when asked (``light.vpl.min_distance``); any point light may
+carry one.
 """
 
 from __future__ import annotations
@@ -81,6 +86,11 @@ class Lights:
     normal: np.ndarray  # (N, 3) float32
     intensity: np.ndarray  # (N, 3) float32
     origin: np.ndarray  # (N,) int8
+    min_distance: np.ndarray | None = None  # (N,) float32, 0 = unbounded; None: all 0
+
+    def __post_init__(self):
+        if self.min_distance is None:
+            object.__setattr__(self, "min_distance", np.zeros(len(self.kind), np.float32))
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
@@ -129,6 +139,28 @@ class Lights:
 
     def with_intensity(self, intensity) -> "Lights":
         return dataclasses.replace(self, intensity=np.asarray(intensity, np.float32))
+
+    def with_min_distance(self, min_distance, where=None) -> "Lights":
+        """A copy whose lights `where` (a bool mask or indices; default all) have the bound
+        distance `min_distance` (a length >= 0, one value or one per selected light; 0 removes
+        the bound). Directional lights have no distance: selecting one is an error."""
+        sel = np.ones(len(self), bool) if where is None else np.zeros(len(self), bool)
+        if where is not None:
+            sel[where] = True
+        value = _array(np.broadcast_to(np.asarray(min_distance, np.float64), (int(sel.sum()),)),
+                       (), "min_distance") if sel.any() else np.zeros(0, np.float32)
+        if np.any(value < 0):
+            raise SceneError("lights.min_distance: must be >= 0")
+        if np.any((value > 0) & (self.kind[sel] == DIRECTIONAL)):
+            raise SceneError("lights.min_distance: directional lights have no distance to bound")
+        out = self.min_distance.copy()
+        out[sel] = value
+        return dataclasses.replace(self, min_distance=out)
+
+    @property
+    def bounded(self) -> bool:
+        """Whether any light has a bound distance (`min_distance` > 0)."""
+        return bool(np.any(self.min_distance > 0))
 
     def counts(self) -> dict:
         """Numbers of lights by kind and by origin (for statistics)."""

@@ -89,13 +89,17 @@ files but flat and typed::
     photons = 5000            # photon paths; each leaves up to `bounces` VPLs
     bounces = 2               # default 2
     clamp = 20                # optional: VPL luminance at most clamp x the mean
+    min_distance = 0.05       # optional: bound the VPLs' 1/d^2 by 1/min_distance^2 (scene units;
+                              # default 0 = unbounded; docs/design.md §1, the VPL bound)
     seed = 1
 
 Conventions and choices (docs/design.md is silent on these):
 
 - **Emitters are not geometry.** Area emitters, environment maps and VPLs are point / directional
-  lights only: they do not occlude and the camera does not see them. Put a fixture (a thin box) just
-  behind an emitter if it should be visible; the shipped scenes do.
+  lights only: they do not occlude and the camera does not see area emitters or VPLs. Put a fixture
+  (a thin box) just behind an emitter if it should be visible; the shipped scenes do. An
+  environment's map is what camera rays that miss see (`Scene.environments`,
+  `jaxcuts._background`; ``render(..., hide_environment=True)`` keeps the misses black).
 - **VPLs are traced last**, after every other light exists, from all the non-VPL lights together
   (`jaxcuts._sources.instant_radiosity`), with the Embree scene that later renders reuse
   (`Scene.with_lights` keeps it).
@@ -456,8 +460,11 @@ def _mesh_emitter(light: dict, where: str, per_entry: dict, seed: int) -> Lights
         return mesh_emitter(chosen, radiance, count, seed=seed, two_sided=two_sided)
 
 
-def _environment(light: dict, where: str, base_dir: Path, seed: int) -> Lights:
+def _environment(light: dict, where: str, base_dir: Path, seed: int, environments: list) -> Lights:
+    """An environment entry's lights; its map, as the camera sees it, is appended to
+    `environments` (`jaxcuts._background.EnvironmentMap`)."""
     from . import _sources as src
+    from ._background import EnvironmentMap
 
     if ("file" in light) == ("sky" in light):
         raise _Err(f"{where}: give exactly one of 'file' or 'sky'")
@@ -480,7 +487,9 @@ def _environment(light: dict, where: str, base_dir: Path, seed: int) -> Lights:
                 _numeric_array(val, k, f"{where}.sky", None, allow_scalar=True)
             image = src.sky_image(**sky)
     with _context(where):
-        return src.environment_lights(image, count, seed=seed, scale=scale, rotation_deg=rotation)
+        lights = src.environment_lights(image, count, seed=seed, scale=scale, rotation_deg=rotation)
+    environments.append(EnvironmentMap(np.asarray(image, np.float32), float(scale), float(rotation)))
+    return lights
 
 
 def _explicit(light: dict, kind: str, where: str) -> Lights:
@@ -541,12 +550,15 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
     n_tri = sum(len(m.faces) for m in meshes)
     _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
     t0 = time.perf_counter()
-    primary_lights, vpl_entries, light_info = _primary_lights(data, per_entry, base_dir, scene_seed)
+    environments: list = []  # what the camera sees on a miss (jaxcuts._background)
+    primary_lights, vpl_entries, light_info = _primary_lights(data, per_entry, base_dir, scene_seed,
+                                                              environments)
     t_lights = time.perf_counter() - t0
     if vpl_entries and len(primary_lights) == 0:
         raise _Err(f"{vpl_entries[0][2]}: VPLs need at least one non-VPL light to be traced from")
     with _context("scene"):
-        scene = Scene(meshes, primary_lights, camera, name=name, source=src)
+        scene = Scene(meshes, primary_lights, camera, name=name, source=src,
+                      environments=environments)
     _log(progress, f"{src}: {len(primary_lights):,} lights sampled ({t_lights:.2f} s)")
     t_vpl = t_embree = 0.0
     if vpl_entries:
@@ -602,9 +614,10 @@ def _materials(data: dict) -> dict:
     return materials
 
 
-def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int):
+def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int, environments: list):
     """[[light]] but VPLs: ``(the lights, concatenated; the VPL entries as (index, table, field,
-    seed) to trace later; one info dict per non-VPL entry)``."""
+    seed) to trace later; one info dict per non-VPL entry)``; each environment entry's map is
+    appended to `environments`."""
     entries = data.get("light")
     if entries is None or (isinstance(entries, list) and not entries):
         raise _Err("light: the scene has no lights (add at least one [[light]] table)")
@@ -634,7 +647,7 @@ def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int
         elif kind in ("rectangle", "cylinder", "sphere"):
             lights = _area_emitter(light, kind, where, seeds)
         else:
-            lights = [_environment(light, where, base_dir, seeds(0))]
+            lights = [_environment(light, where, base_dir, seeds(0), environments)]
         n = sum(len(x) for x in lights)
         primary.extend(lights)
         light_info.append(dict(entry=where, type=kind, lights=n))
@@ -657,9 +670,11 @@ def _with_vpls(scene: Scene, primary_lights: Lights, vpl_entries: list, light_in
         photons = _count(light, "photons", where, hi=MAX_PHOTONS)
         bounces = _count(light, "bounces", where, default=2, hi=MAX_BOUNCES)
         clamp = _number(light, "clamp", where, default=None, lo=0, lo_open=True)
+        min_distance = _number(light, "min_distance", where, default=0.0, lo=0)
         with _context(where):
             v = sources.instant_radiosity(scene, tracer, primary_lights, photons=photons,
-                                          bounces=bounces, clamp=clamp, seed=seed)
+                                          bounces=bounces, clamp=clamp, min_distance=min_distance,
+                                          seed=seed)
         if len(v) == 0:
             # stacklevel 4 = build_scene's caller (frames: this step, _build, build_scene, it)
             warnings.warn(f"{src}: {where}: instant radiosity left no VPLs (every photon escaped)",
@@ -676,11 +691,12 @@ def _with_vpls(scene: Scene, primary_lights: Lights, vpl_entries: list, light_in
 
 def load_scene(path, overrides: dict | list[str] | None = None, *, width: int | None = None,
                height: int | None = None, progress: bool = False) -> Scene:
-    """Load a scene file (the TOML format of this module's docstring).
+    """Load a scene file (the TOML format of this module's docstring, or a Mitsuba 3 ``.xml``).
 
     **Arguments:**
 
-    - `path`: the ``.toml`` file; relative mesh / map paths inside it start at its folder.
+    - `path`: the ``.toml`` file; relative mesh / map paths inside it start at its folder. A
+      ``.xml`` file is a Mitsuba 3 scene, read by `jaxcuts.from_mitsuba` (its overrides there).
     - `overrides`: ``{"camera.width": 320}`` or ``["light.vpl.photons=5000", ...]``, applied to the
       parsed file before anything is built (see the module docstring).
     - `width`, `height`: override the camera resolution (after `overrides`).
@@ -692,6 +708,10 @@ def load_scene(path, overrides: dict | list[str] | None = None, *, width: int | 
     """
     p = Path(path)
     src = str(path)
+    if p.suffix.lower() == ".xml":
+        from ._mitsuba import load_mitsuba_file
+
+        return load_mitsuba_file(p, overrides, width=width, height=height, progress=progress)
     if not p.is_file():
         raise SceneError(f"{src}: scene file not found")
     try:

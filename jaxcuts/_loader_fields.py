@@ -41,7 +41,7 @@ LIGHT_FIELDS = {
     "cylinder": ("type", "base", "axis", "radius", "height", "radiance", "count", "seed"),
     "sphere": ("type", "center", "radius", "radiance", "count", "seed"),
     "environment": ("type", "file", "sky", "count", "scale", "rotation_deg", "seed"),
-    "vpl": ("type", "photons", "bounces", "clamp", "seed"),
+    "vpl": ("type", "photons", "bounces", "clamp", "min_distance", "seed"),
     "mesh": ("type", "mesh", "groups", "radiance", "count", "two_sided", "seed"),
 }
 FIELDS = dict(top=TOP_LEVEL, scene=SCENE_FIELDS, camera=CAMERA_FIELDS, materials=MATERIAL_FIELDS,

@@ -41,10 +41,27 @@ def brdf(n, wi, wo, albedo, specular, exponent):
     return diffuse + spec
 
 
-def light_geometry(x, kind, lpos, lnormal):
+def bounded_distance2(d2, min_d2=None):
+    """``max(d^2, dmin^2)``: the squared distance of the bounded geometric term (docs/design.md
+    §1, *the VPL bound*), a select so that it costs one instruction in the fused kernels.
+
+    The one place the bound is written: the contribution (`light_geometry`), the search kernels'
+    estimate (`jaxcuts._kernels._estimate_components`) and ``G_upper`` (`jaxcuts._bounds`, with
+    the node's least `min_distance`) all call it. ``min_d2=None`` (no light of the scene is
+    bounded) returns `d2` itself: an unbounded scene traces the very same program as before the
+    bound existed, so its images are unchanged bit for bit.
+    """
+    if min_d2 is None:
+        return d2
+    return jnp.where(d2 > min_d2, d2, min_d2)
+
+
+def light_geometry(x, kind, lpos, lnormal, min_d2=None):
     """Incident direction `wi` (unit, towards the light) and the geometric factor `G`.
 
-    omni: ``1/d^2``; oriented: ``max(0, -m.wi)/d^2``; directional: ``1`` with ``wi = w``.
+    omni: ``1/d^2``; oriented: ``max(0, -m.wi)/d^2``; directional: ``1`` with ``wi = w``. With
+    `min_d2` (the light's squared `Lights.min_distance`, broadcasting; None: unbounded), ``d^2``
+    is ``max(d^2, min_d2)`` (`bounded_distance2`); the direction `wi` is not changed.
     """
     to = lpos - x
     d2 = _dot(to, to)
@@ -52,18 +69,21 @@ def light_geometry(x, kind, lpos, lnormal):
     wi_point = to * inv_d[..., None]
     directional = kind == DIRECTIONAL
     wi = jnp.where(directional[..., None], lnormal, wi_point)
+    d2 = bounded_distance2(d2, min_d2)
     inv_d2 = jnp.where(d2 > 0, 1.0 / jnp.maximum(d2, 1e-30), 0.0)
     emit = jnp.where(kind == ORIENTED, jnp.maximum(-_dot(lnormal, wi), 0.0), 1.0)
     g = jnp.where(directional, 1.0, emit * inv_d2)
     return wi, g
 
 
-def contribution(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lintensity, visible=1.0):
+def contribution(x, n, wo, albedo, specular, exponent, kind, lpos, lnormal, lintensity, visible=1.0,
+                 min_d2=None):
     """Radiance towards `wo` from one point light at shading point `x` (docs/design.md §1 table).
 
     ``f(wi, wo) * max(0, n.wi) * G * I * V``; all arguments broadcast against each other.
+    `min_d2`: the light's squared bound distance (`light_geometry`), None for an unbounded scene.
     """
-    wi, g = light_geometry(x, kind, lpos, lnormal)
+    wi, g = light_geometry(x, kind, lpos, lnormal, min_d2)
     cos = jnp.maximum(_dot(n, wi), 0.0)
     f = brdf(n, wi, wo, albedo, specular, exponent)
     return f * (cos * g * visible)[..., None] * lintensity

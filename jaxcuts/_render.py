@@ -60,6 +60,9 @@ class RenderContext:
     points: ShadingPoints
     options: Options  # the method's own subclass, validated by `render`
     progress: bool = True
+    # what a render split into parts computed once for this part (`jaxcuts._parallel`):
+    # ``clustering`` for the spatial method (its clusters, numbered within the part)
+    hints: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -213,10 +216,12 @@ def _pixel_sums(pixel: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     """Per-pixel sums (float64, ``(n,) + val.shape[1:]``) of the per-point `val`: `np.bincount`
     per channel, many times faster than ``np.add.at``."""
     val = np.asarray(val, np.float64)
+    # float64 even with no points at all (bincount of empty weights is int64: a subset of misses)
     if val.ndim == 1:
-        return np.bincount(pixel, val, minlength=n)
+        return np.bincount(pixel, val, minlength=n).astype(np.float64, copy=False)
     flat = val.reshape(len(val), int(np.prod(val.shape[1:])))
-    out = np.stack([np.bincount(pixel, flat[:, c], minlength=n) for c in range(flat.shape[1])], 1)
+    out = np.stack([np.bincount(pixel, flat[:, c], minlength=n).astype(np.float64, copy=False)
+                    for c in range(flat.shape[1])], 1)
     return out.reshape((n,) + val.shape[1:])
 
 
@@ -238,6 +243,8 @@ def _pixel_subset(pixels, h: int, w: int) -> np.ndarray:
 def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02, max_cut: int = 1000,
            grid_res: int = 40, angle_deg: float = 10.0, seed: int = 0, spp: int = 1,
            width: int | None = None, height: int | None = None, pixels=None, progress: bool = False,
+           workers: int | None = None, scheduler: str | None = None, part_points: int | None = None,
+           hide_environment: bool = False, count_vpl_bound: bool = False,
            **method_options) -> RenderResult:
     """Render `scene` with one of the methods ("exact", "lightcuts", "spatial", "reconstruction",
     "coherent").
@@ -253,6 +260,20 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     - `pixels`: render only these pixels (flat indices or `(row, col)` pairs); the rest of the
       image is zero. Used for ground truth on big scenes.
     - `progress`: show a tqdm bar on stderr.
+    - `workers`: worker processes the render is split over (1: this process, one core). By
+      default (none of `workers`, `scheduler`, `part_points` given) the render is one part in
+      this process, threaded over every usable core, the fastest on 2 cores
+      (`jaxcuts._parallel.check_settings`). With `workers` given the parts depend on the input
+      only, so the result does not depend on `workers` (docs/design.md §8). `scheduler`:
+      ``"tcp://host:port"`` of a Dask cluster that runs the parts instead. `part_points`: shading
+      points per part at least
+      (`jaxcuts._parallel.PART_POINTS`; fewer points: one part, in this process).
+    - `hide_environment`: keep the camera's misses black instead of showing the scene's
+      environment there (`jaxcuts._background`; not a light path: no cut or statistic changes).
+    - `count_vpl_bound`: measure the light the VPL bound removed (``vpl_bound_removed_image``,
+      ``vpl_bound_removed``: `jaxcuts._vpl_bound`), when some light is bounded. A statistic that
+      costs time (shadow rays of its own, 1.7 % of a temple render), so it is off, as the spatial
+      method's `count_over_split` is.
     - other keyword arguments go to the method (e.g. ``block_size`` of reconstruction cuts).
 
     **Returns:** a `RenderResult`.
@@ -265,6 +286,10 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
                               angle_deg=angle_deg, seed=seed), spp=spp, width=width, height=height)
     fn, options_class = get_method(method)
     options = options_class.from_kwargs(dict(opts, spp=spp, **method_options), method)
+    from . import _parallel
+
+    explicit_workers = workers is not None
+    workers, scheduler, part_points = _parallel.check_settings(workers, scheduler, part_points)
     if width is not None or height is not None:
         scene = scene.with_camera(scene.camera.with_resolution(width, height))
     cam = scene.camera
@@ -273,15 +298,29 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     tracer = tracer_for(scene)
     t_embree = time.perf_counter() - t0
     tracer.reset_stats()
-    gb, pts, hit, t_camera = gbuffer(scene, spp=spp, seed=seed)
-    subset, points = _shaded_points(pts, hit, pixels, h, w)
-    camera_rays = tracer.rays_traced
-    tracer.reset_stats()
-    out = fn(RenderContext(scene, tracer, points, options, progress))
+    threads = tracer.set_threads(workers) if explicit_workers else None  # workers=1: one core
+    try:
+        gb, pts, hit, t_camera = gbuffer(scene, spp=spp, seed=seed)
+        subset, points = _shaded_points(pts, hit, pixels, h, w)
+        camera_rays = tracer.rays_traced
+        tracer.reset_stats()
+        out, parallel_stats = _parallel.run_method(  # the parts (docs/design.md §8)
+            fn, method, scene, tracer, points, options, workers=workers, scheduler=scheduler,
+            part_points=part_points, progress=progress)
+    finally:
+        if threads is not None:
+            tracer.set_threads(threads)
     t_image = time.perf_counter()
     image, maps, stats = _assemble(out, points, method, h, w, spp)
+    from ._background import add_background  # the environment on the misses (docs/design.md §1)
+
+    image = add_background(scene, image, pts.wo, hit, pts.pixel, spp, subset=subset, hide=hide_environment)
     stats["time_image_s"] = time.perf_counter() - t_image
     stats.setdefault("shadow_rays", int(tracer.rays_traced))
+    if count_vpl_bound:  # the VPL bound's removed energy ({} when no light is bounded)
+        from ._vpl_bound import bound_stats
+
+        stats.update(bound_stats(scene, tracer, points, out.radiance))
     stats.update(
         method=method,
         scene=scene.name,
@@ -297,6 +336,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
         time_camera_s=float(t_camera),
         time_embree_s=float(tracer.seconds),
     )
+    stats.update(parallel_stats)
     stats["time_total_s"] = float(time.perf_counter() - t_start)
     # the breakdown: disjoint named stages, and what they leave (docs/design.md §3, statistics)
     stages = [k for k in RENDER_STAGES + tuple(out.stages) if isinstance(stats.get(k), float)]

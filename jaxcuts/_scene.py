@@ -84,12 +84,21 @@ class MaterialTable:
     """Materials as flat arrays indexed by material id (what the JAX kernels consume).
 
     A diffuse material has ``specular = 0`` and ``exponent = 0``; ``glossy`` marks BlinnPhong.
+    ``group`` is the material each entry belongs to: itself, except for a textured mesh's texel
+    entries (`Mesh.texture`), which belong to the mesh's material. The paper's clustering asks for
+    "the same material" by group, so a texture does not split its surface into one cluster per
+    texel (docs/design.md §4).
     """
 
     albedo: np.ndarray  # (K, 3) float32
     specular: np.ndarray  # (K, 3) float32
     exponent: np.ndarray  # (K,) float32
     glossy: np.ndarray  # (K,) bool
+    group: np.ndarray | None = None  # (K,) int32; None: every entry its own group
+
+    def __post_init__(self):
+        if self.group is None:
+            object.__setattr__(self, "group", np.arange(len(self.exponent), dtype=np.int32))
 
     @staticmethod
     def from_materials(materials: list[Material]) -> "MaterialTable":
@@ -118,12 +127,17 @@ class Mesh:
     - `normals`: optional `(V, 3)` per-vertex shading normals (interpolated); geometric normals
       are used when absent.
     - `name`: for messages.
+    - `texture`, `uv`: optional `(H, W, 3)` albedo texels in [0, 1] and `(V, 2)` texture
+      coordinates: the albedo at a hit is the texel under its interpolated ``(u, v)`` (nearest
+      texel, wrapping; row 0 at ``v = 0``, Mitsuba's bitmap convention), replacing the material's
+      albedo (docs/design.md §9). Each texel is a diffuse entry of the scene's
+      material table, so every renderer reads it as it reads any material.
 
     NaN/inf vertices are an error; degenerate (zero-area) triangles are dropped with a warning.
     """
 
     def __init__(self, vertices, faces, material: Material | None = None, normals=None,
-                 name: str = "mesh", source: str | None = None):
+                 name: str = "mesh", source: str | None = None, *, texture=None, uv=None):
         self.name = name
         field = f"mesh {name!r}"
         try:
@@ -170,6 +184,18 @@ class Mesh:
         if not isinstance(self.material, (Diffuse, BlinnPhong)):
             raise _fail(field, f"material must be Diffuse or BlinnPhong, got {type(material).__name__}",
                         source)
+        self.texture = self.uv = None
+        if (texture is None) != (uv is None):
+            raise _fail(field, "texture and uv go together", source)
+        if texture is not None:
+            tex = np.asarray(texture, dtype=np.float32)
+            coords = np.asarray(uv, dtype=np.float32)
+            if tex.ndim != 3 or tex.shape[2] != 3 or tex.size == 0 or not np.all(np.isfinite(tex)) \
+                    or tex.min() < 0 or tex.max() > 1:
+                raise _fail(field, "texture must be (H, W, 3) texels in [0, 1]", source)
+            if coords.shape != (len(v), 2) or not np.all(np.isfinite(coords)):
+                raise _fail(field, f"uv must be finite and shaped ({len(v)}, 2)", source)
+            self.texture, self.uv = tex, coords
 
     @property
     def triangles(self) -> np.ndarray:
@@ -268,15 +294,18 @@ class Scene:
     - `lights`: a `Lights` (point lights of the three kinds; see `jaxcuts.Lights`).
     - `camera`: a `Camera`.
     - `name`, `source`: for messages and statistics.
+    - `environments`: what camera rays that miss see (`jaxcuts._background.EnvironmentMap`s; the
+      loader adds one per environment light; default none: black).
 
     The scene caches derived structures (Embree scene, light tree, compiled search functions) in
     `scene.cache`; they are rebuilt only when what they depend on changes (seed of the tree, ...).
     """
 
     def __init__(self, meshes, lights, camera: Camera | None = None, name: str = "scene",
-                 source: str | None = None, info: dict | None = None):
+                 source: str | None = None, info: dict | None = None, *, environments=()):
         from ._lights import Lights
 
+        self.environments = tuple(environments)
         self.name = name
         self.source = source
         meshes = list(meshes)
@@ -304,8 +333,29 @@ class Scene:
                 mats.append(m.material)
             self.mesh_material.append(index[m.material])
         self.materials = mats
-        self.material_table = MaterialTable.from_materials(mats)
+        table = MaterialTable.from_materials(mats)
+        # A textured mesh's texels follow the materials, one diffuse entry each (Mesh.texture).
+        self.texture_base = []
+        rows = [table.albedo]
+        groups = [table.group]
+        start = len(mats)
+        for m, base in zip(meshes, self.mesh_material):
+            self.texture_base.append(start if m.texture is not None else -1)
+            if m.texture is not None:
+                texels = m.texture.shape[0] * m.texture.shape[1]
+                rows.append(m.texture.reshape(-1, 3))
+                groups.append(np.full(texels, base, np.int32))
+                start += texels
+        if start > len(mats):
+            extra = start - len(mats)
+            table = MaterialTable(np.concatenate(rows).astype(np.float32),
+                                  np.concatenate([table.specular, np.zeros((extra, 3), np.float32)]),
+                                  np.concatenate([table.exponent, np.zeros(extra, np.float32)]),
+                                  np.concatenate([table.glossy, np.zeros(extra, bool)]),
+                                  np.concatenate(groups))
+        self.material_table = table
         self._geometry = None
+        self._texels = None
 
     # -- geometry, concatenated once -------------------------------------------------------
     def geometry(self):
@@ -329,6 +379,37 @@ class Scene:
             self._geometry = (np.concatenate(tris).astype(np.float32), np.concatenate(mat),
                               np.concatenate(nrm).astype(np.float32) if any_normals else None)
         return self._geometry
+
+    def texel_material(self, prim: np.ndarray, u: np.ndarray, v: np.ndarray,
+                       material: np.ndarray) -> np.ndarray:
+        """`material` with each hit on a textured mesh replaced by its texel's material id.
+
+        `prim`, `u`, `v`: the hits' triangles (indices into `geometry`) and barycentrics (Embree's:
+        the point is ``(1 - u - v) p0 + u p1 + v p2``). Untextured scenes return `material`.
+        """
+        if all(b < 0 for b in self.texture_base):
+            return material
+        if self._texels is None:
+            face_mesh = np.concatenate([np.full(len(m.faces), k, np.int32) for k, m in enumerate(self.meshes)])
+            corner_uv = np.concatenate([m.uv[m.faces] if m.uv is not None else np.zeros((len(m.faces), 3, 2), np.float32)
+                                        for m in self.meshes])
+            dims = np.array([m.texture.shape[:2] if m.texture is not None else (1, 1) for m in self.meshes])
+            self._texels = (face_mesh, corner_uv, np.asarray(self.texture_base, np.int64), dims)
+        face_mesh, corner_uv, base, dims = self._texels
+        k = face_mesh[prim]
+        textured = (base[k] >= 0) & (material >= 0)
+        if not np.any(textured):
+            return material
+        c = corner_uv[prim[textured]]
+        w0 = (1 - u[textured] - v[textured])[:, None]
+        st = w0 * c[:, 0] + u[textured][:, None] * c[:, 1] + v[textured][:, None] * c[:, 2]
+        st = st - np.floor(st)  # wrap (Mitsuba's default "repeat")
+        h, w = dims[k[textured], 0], dims[k[textured], 1]
+        col = np.minimum((st[:, 0] * w).astype(np.int64), w - 1)
+        row = np.minimum((st[:, 1] * h).astype(np.int64), h - 1)
+        out = material.copy()
+        out[textured] = (base[k[textured]] + row * w + col).astype(out.dtype)
+        return out
 
     @property
     def num_triangles(self) -> int:

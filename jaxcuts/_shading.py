@@ -207,8 +207,9 @@ def _image(k: _Kernel, data, params):
         c = jnp.maximum(node, 0)
         rep = rep_all[c]
         m = pmat[pt]
+        min_d2 = data["light_min_d2"][rep] if "light_min_d2" in data else None  # the VPL bound
         est = contribution(px[pt], pn[pt], pwo[pt], albedo[m], specular[m], exponent[m], kind_all[c],
-                           lpos_all[rep], lnormal_all[rep], node_i[c], 1.0)
+                           lpos_all[rep], lnormal_all[rep], node_i[c], 1.0, min_d2)
         est = jnp.where(valid[:, None], est, 0.0)
         img = img.at[ppix[pt]].add(est)
         return img, None
@@ -287,6 +288,8 @@ def shading_function(scene, result, *, chunk: int = DEFAULT_CHUNK):
         kind=jnp.asarray(tree.kind, jnp.int32), rep=jnp.asarray(tree.rep, jnp.int32),
         light_normal=jnp.asarray(lights.normal, jnp.float32),
     )
+    if lights.bounded:  # the lights' bound distances (docs/design.md §1), held fixed like normals
+        data["light_min_d2"] = jnp.asarray(np.square(lights.min_distance.astype(np.float64)), jnp.float32)
     kernel = _Kernel(height=int(h), width=int(w), spp=spp, num_lights=int(tree.num_lights),
                      num_nodes=int(tree.num_nodes),
                      levels=tuple((int(a), int(b)) for a, b in tree.levels))

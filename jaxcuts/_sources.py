@@ -599,7 +599,8 @@ def emitted_power(lights: Lights, radius: float) -> np.ndarray:
     return i * factor[:, None]
 
 
-def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None, seed=0) -> Lights:
+def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None, min_distance=0.0,
+                      seed=0) -> Lights:
     r"""Virtual point lights for indirect illumination (instant radiosity, Keller 1997; Lightcuts §2).
 
     1. **Emission.** Photon ``k`` picks emitter ``e`` with probability ``p_e`` proportional to its
@@ -620,6 +621,11 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
     3. **Clamping** (optional): with `clamp` = ``c``, each VPL's intensity is scaled so that its
        luminance is at most ``c`` times the mean VPL luminance. This removes energy (a bias) in
        exchange for fewer bright splotches near VPLs; ``None`` (default) keeps the estimate unbiased.
+    4. **Bounded geometric term** (optional): `min_distance` ``r > 0`` is set on every VPL
+       (`Lights.min_distance`), so that its ``1 / d^2`` becomes ``1 / max(d^2, r^2)`` wherever the
+       renderer evaluates it (docs/design.md §1, *the VPL bound*). This removes the spikes of a VPL
+       close to the surface it lights, which the intensity clamp above does not touch (it scales a
+       VPL, not the singularity), at the price of the energy between ``d = 0`` and ``d = r``.
 
     VPLs with zero intensity (black surfaces) are dropped, so there are at most ``photons * bounces``.
 
@@ -629,7 +635,7 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
     - `tracer`: its `jaxcuts._embree.Tracer`.
     - `emitters`: a `Lights` (area samples, explicit lights, environment directions).
     - `photons`: number of photon paths (0 gives no VPLs); `bounces`: hits per path (>= 1);
-      `clamp`: ``None`` or a number > 0; `seed`.
+      `clamp`: ``None`` or a number > 0; `min_distance`: a length >= 0 (0: unbounded); `seed`.
 
     **Returns:** a `Lights` of oriented lights with ``origin = VPL``.
     """
@@ -637,6 +643,9 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
     nb = _count(bounces, "bounces")
     if clamp is not None:
         clamp = _positive(clamp, "clamp")
+    min_distance = float(min_distance)
+    if not (math.isfinite(min_distance) and min_distance >= 0):
+        raise SceneError(f"min_distance: must be a finite length >= 0, got {min_distance!r}")
     if not isinstance(emitters, Lights):
         raise SceneError(f"emitters: expected a jaxcuts.Lights, got {type(emitters).__name__}")
     if n == 0 or len(emitters) == 0:
@@ -655,7 +664,8 @@ def instant_radiosity(scene, tracer, emitters, *, photons, bounces=2, clamp=None
     # a given seed.
     origin, direction, flux = _emit_photons(emitters, power, power_y, n, rng, center, radius, eps)
     out_pos, out_nrm, out_int = _trace_bounces(scene, tracer, origin, direction, flux, nb, rng, eps)
-    return _vpl_lights(out_pos, out_nrm, out_int, clamp)
+    vpls = _vpl_lights(out_pos, out_nrm, out_int, clamp)
+    return vpls.with_min_distance(min_distance) if min_distance > 0 and len(vpls) else vpls
 
 
 def _emit_photons(emitters: Lights, power, power_y, n: int, rng, center, radius: float, eps: float):

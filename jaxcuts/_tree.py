@@ -555,6 +555,21 @@ def tree_for(scene, seed: int = 0) -> LightTree:
     return tree
 
 
+def node_minimum(tree: LightTree, values) -> np.ndarray:
+    """Per node, the least of `values` ``(N,)`` (one per light) over the node's lights: ``(M,)``,
+    bottom-up through `LightTree.levels` (one vectorized step per range).
+
+    The node's bound distance for ``G_upper`` is the least `Lights.min_distance` of its lights
+    (docs/design.md §3): a node mixing bounded and unbounded lights gets 0, the unbounded bound.
+    """
+    values = np.asarray(values)
+    out = np.zeros(tree.num_nodes, values.dtype)
+    out[:tree.num_lights] = values
+    for first, stop in tree.levels:
+        out[first:stop] = np.minimum(out[tree.left[first:stop]], out[tree.right[first:stop]])
+    return out
+
+
 def tree_stats(tree: LightTree) -> dict:
     """Summary numbers of a tree: sizes, leaf depths, the summed Lightcuts metric.
 

@@ -1,8 +1,9 @@
 """The `jaxcuts` command line.
 
     jaxcuts render SCENE [-o out.exr|.hdr|.pfm|.png] [--method M] [--width W --height H] [--seed S]
-                         [--spp N] [--stats out.json] [--quiet] [-D key=value ...]
-    jaxcuts bench {build,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks} [...]
+                         [--spp N] [--stats out.json] [--quiet] [--hide-environment] [-D key=value ...]
+                         [--workers N] [--scheduler tcp://HOST:PORT]
+    jaxcuts bench {build,workers,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks,spikes,peers} [...]
     jaxcuts fetch [NAME ...] [--list]
     jaxcuts batch SWEEP --out DIR [--workers N] [--scheduler ADDRESS]
     jaxcuts report DIR
@@ -35,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_render_args(p: argparse.ArgumentParser):
-    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("scene", help="scene file (TOML, or Mitsuba 3 XML: pip install 'jaxcuts[mitsuba]')")
     p.add_argument("-o", "--output",
                    help="output image, format by extension: .exr (linear, with per-pixel maps), .hdr, .pfm "
                         "(linear) or .png (tone-mapped); default SCENE_NAME.exr; a PNG preview and a cut-size "
@@ -45,14 +46,23 @@ def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("--width", type=int, help="image width (overrides the scene camera)")
     p.add_argument("--height", type=int, help="image height (overrides the scene camera)")
     p.add_argument("--seed", type=int, default=0, help="seed of representatives and camera jitter (default 0)")
-    p.add_argument("--spp", type=int, default=1, help="camera samples per pixel (default 1: pixel centres)")
+    p.add_argument("--spp", type=int, help="camera samples per pixel (default: a Mitsuba sensor's sample "
+                                           "count, else 1: pixel centres)")
     p.add_argument("--error-ratio", type=float, default=0.02, help="Lightcuts error ratio (default 0.02)")
     p.add_argument("--max-cut", type=int, default=1000, help="largest cut (default 1000)")
     p.add_argument("--grid-res", type=int, default=40, help="spatial method: grid cells along the longest side")
     p.add_argument("--angle-deg", type=float, default=10.0, help="spatial method: normal angle threshold")
     p.add_argument("--stats", help="write the statistics as JSON to this file")
     p.add_argument("--no-png", action="store_true", help="do not write PNG previews")
+    p.add_argument("--hide-environment", action="store_true",
+                   help="black where camera rays miss, instead of the scene's environment map or sky")
     p.add_argument("--threads", type=int, help="Embree tracing threads (default: all cores)")
+    p.add_argument("--workers", type=int,
+                   help="worker processes the render is split over (1: this process on one core; "
+                        "default: one part in this process, threaded over every core); the image "
+                        "does not depend on it")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the render's parts on an existing Dask cluster (tcp://host:port)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene field, e.g. -D camera.fov_deg=45 -D light.vpl.photons=2000")
@@ -69,6 +79,16 @@ def _cmd_render(args) -> int:
 
     out = Path(args.output) if args.output else Path(f"{Path(args.scene).stem}.exr")
     output_format(out)  # an unsupported extension fails here, before anything is loaded
+    _check_writable(out, "output")  # and an unwritable path (docs/design.md §8)
+    if args.stats:
+        _check_writable(Path(args.stats), "--stats")
+    if args.workers is not None:
+        if args.workers < 1:
+            raise SceneError(f"--workers: must be at least 1, got {args.workers}")
+        if args.workers == 1 and "jax" not in sys.modules:  # one core: XLA too, before JAX starts
+            from ._parallel import _worker_env
+
+            os.environ.update({k: v for k, v in _worker_env().items() if k == "XLA_FLAGS"})
     from ._config import maybe_enable_compilation_cache
 
     maybe_enable_compilation_cache()
@@ -77,15 +97,17 @@ def _cmd_render(args) -> int:
 
     # Validate every parameter before the (possibly long) scene load.
     check_options(dict(error_ratio=args.error_ratio, max_cut=args.max_cut, grid_res=args.grid_res,
-                       angle_deg=args.angle_deg, seed=args.seed), spp=args.spp, width=args.width,
+                       angle_deg=args.angle_deg, seed=args.seed), spp=1 if args.spp is None else args.spp, width=args.width,
                   height=args.height)
     get_method(args.method)
     t0 = time.perf_counter()
     scene = load_scene(args.scene, overrides=args.defines, progress=not args.quiet)
     t_load = time.perf_counter() - t0
     result = render(scene, args.method, error_ratio=args.error_ratio, max_cut=args.max_cut,
-                    grid_res=args.grid_res, angle_deg=args.angle_deg, seed=args.seed, spp=args.spp,
-                    width=args.width, height=args.height, progress=not args.quiet)
+                    grid_res=args.grid_res, angle_deg=args.angle_deg, seed=args.seed,
+                    spp=scene.info.get("spp", 1) if args.spp is None else args.spp,
+                    width=args.width, height=args.height, progress=not args.quiet, workers=args.workers,
+                    scheduler=args.scheduler, hide_environment=args.hide_environment)
     result.stats["time_scene_load_s"] = t_load
     written = save_result(result, out, png=not args.no_png)
     if args.stats:
@@ -104,7 +126,24 @@ def _cmd_render(args) -> int:
     return 0
 
 
-_BENCHES = ("build", "lightcuts", "table2", "fig4", "fig6", "pareto", "ablate", "compile", "notebooks")
+_BENCHES = ("build", "workers", "lightcuts", "table2", "fig4", "fig6", "pareto", "ablate", "compile", "notebooks",
+            "spikes", "peers")
+
+
+def _check_writable(path: Path, what: str):
+    """A `SceneError` (one line, exit 2) before any work when `path` cannot be written: its
+    directory missing or read-only (``/proc``), a directory in its place. A file that did not
+    exist is removed again."""
+    if path.is_dir():
+        raise SceneError(f"{what}: {path} is a directory")
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as e:
+        raise SceneError(f"{what}: cannot write {path} ({e.strerror or e})") from None
+    if not existed:
+        path.unlink(missing_ok=True)
 
 
 def _cmd_bench(args) -> int:

@@ -112,10 +112,10 @@ def test_block_bound_is_the_largest_rescaled_sample_bound():
                    jnp.asarray(zero), jnp.zeros(1, jnp.float32), jnp.asarray(extra))
     # jitted: one compilation each is much faster than op-by-op dispatch of the bounds
     got = np.asarray(jax.jit(C.block_bound)(PointData(*(a[:, None] for a in pt)),
-                                            NodeData(*(a[None] for a in nd))))[0]
+                                            NodeData(*(a[None] for a in nd[:6]))))[0]
     bounds = np.asarray(jax.jit(jax.vmap(error_bound, in_axes=(0,) * 6 + (None,) * 6))(
         jnp.asarray(xs[:2]), jnp.asarray(n[:2]), jnp.asarray(wo[:2]), jnp.asarray(np.repeat(alb, 2, 0)),
-        jnp.asarray(np.repeat(zero, 2, 0)), jnp.zeros(2, jnp.float32), *nd))
+        jnp.asarray(np.repeat(zero, 2, 0)), jnp.zeros(2, jnp.float32), *nd[:6]))  # unbounded
     want = np.zeros(len(tree.kind))
     for k in range(2):
         want = np.maximum(want, bounds[k] * scale[k])

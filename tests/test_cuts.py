@@ -248,10 +248,13 @@ def test_kernel_estimate_equals_the_radiometry():
     def comp(a):
         return tuple(a[:, i] for i in range(3))
 
-    for s, glossy in ((spec, True), (np.zeros_like(spec), False)):
-        ref = np.asarray(contribution(x, n, wo, alb, s, expo, kind, lpos, lnrm, inten, vis))
+    bound = rng.uniform(0, 4, k).astype(f) * (rng.random(k) < 0.5)  # the VPL bound (squared)
+    for s, glossy, min_d2 in ((spec, True, None), (np.zeros_like(spec), False, None),
+                              (spec, True, bound), (np.zeros_like(spec), False, bound)):
+        ref = np.asarray(contribution(x, n, wo, alb, s, expo, kind, lpos, lnrm, inten, vis, min_d2))
         c = np.stack(_estimate_components(comp(x), comp(n), comp(wo), comp(alb), comp(s), expo, kind,
-                                          comp(lpos), comp(lnrm), comp(inten), vis, glossy=glossy),
+                                          comp(lpos), comp(lnrm), comp(inten), vis, glossy=glossy,
+                                          min_d2=min_d2),
                      axis=-1)
         # rounding only: one ulp of cos_h is amplified `exponent`-fold by the lobe (300 here)
         np.testing.assert_allclose(c, ref, rtol=1e-4, atol=1e-30)

@@ -31,12 +31,16 @@ def _numbers(stats: dict) -> dict:
 
 @pytest.fixture(scope="module", params=["cornell", "study"])
 def scene(request, scenes_dir):
-    return jc.load_scene(os.path.join(scenes_dir, f"{request.param}.toml"), width=SIZE[0], height=SIZE[1])
+    # the VPL bound off and the environment hidden give the images recorded before either existed
+    # (docs/design.md §1): a scene file's own bound is turned off here
+    return jc.load_scene(os.path.join(scenes_dir, f"{request.param}.toml"), ["light.vpl.min_distance=0"],
+                         width=SIZE[0], height=SIZE[1])
 
 
+@pytest.mark.parametrize("workers", [1, 2])  # a render's parts do not depend on it (docs/design.md §8)
 @pytest.mark.parametrize("method", METHODS)
-def test_results_are_bit_for_bit_the_recorded_ones(scene, method):
-    res = jc.render(scene, method, seed=1)
+def test_results_are_bit_for_bit_the_recorded_ones(scene, method, workers):
+    res = jc.render(scene, method, seed=1, workers=workers, hide_environment=True)
     path = os.path.join(GOLDEN, f"{scene.name}_{method}.npz")
     nums = _numbers(res.stats)
     maps = {f"map_{k}": np.asarray(v) for k, v in res.maps.items()}

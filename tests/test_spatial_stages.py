@@ -186,3 +186,25 @@ def test_the_stages_compose_to_the_whole_method(setup, staged):
     assert r.stats["fallback_points"] == whole.stats["fallback_points"]
     per_pixel = np.asarray(r.maps["cut_size"]).reshape(-1)[np.asarray(pb.points.pixel)]
     np.testing.assert_array_equal(per_pixel, whole.cut_size)
+
+
+def test_a_textured_surface_clusters_as_one_material():
+    """Texels are material-table entries of their own (`Mesh.texture`); the paper's "same
+    material" is the mesh's material, so a texture leaves the clustering as it is without one."""
+    rng = np.random.default_rng(0)
+    v = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], np.float32)
+    f = np.array([[0, 2, 1], [0, 3, 2]], np.int32)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    texture = rng.uniform(0.2, 0.8, (8, 8, 3)).astype(np.float32)
+    lights = jc.Lights.oriented(rng.uniform([-1, 1.5, -1], [1, 1.6, 1], (64, 3)),
+                                np.tile([0.0, -1.0, 0.0], (64, 1)), np.full((64, 3), 0.05))
+    cam = jc.Camera(eye=(0, 2, 2), target=(0, 0, 0), up=(0, 1, 0), fov_deg=50, width=24, height=18)
+    maps = []
+    for tex in (None, texture):
+        mesh = jc.Mesh(v, f, material=jc.Diffuse(albedo=(0.5, 0.5, 0.5)),
+                       texture=tex, uv=None if tex is None else uv)
+        scene = jc.Scene(meshes=[mesh], lights=lights, camera=cam)
+        res = jc.render(scene, method="spatial", grid_res=4, angle_deg=10.0)
+        maps.append(res.maps["cluster"])
+    assert len(np.unique(maps[1][maps[1] >= 0])) > 0
+    np.testing.assert_array_equal(maps[0], maps[1])

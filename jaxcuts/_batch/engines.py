@@ -98,19 +98,11 @@ def _dask_worker_init(env: dict):
 
 
 def _worker_env(workers: int) -> dict:
+    from .._config import usable_cores, worker_env
+
     if os.environ.get("JAXCUTS_THREADS"):
         return {}
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        cores = os.cpu_count() or 1
-    threads = max(1, cores // max(1, workers))
-    env = {"JAXCUTS_THREADS": str(threads)}
-    if threads == 1:
-        flags = os.environ.get("XLA_FLAGS", "")
-        if "intra_op_parallelism_threads" not in flags:
-            env["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
-    return env
+    return worker_env(max(1, usable_cores() // max(1, workers)))
 
 
 @contextlib.contextmanager

@@ -239,7 +239,7 @@ def block_bound(pt, nd):
     b = error_bound(xs, ns, wos, pt.albedo[..., None, :], pt.specular[..., None, :],
                     pt.exponent[..., None], nd.kind[..., None], nd.bbox_min[..., None, :],
                     nd.bbox_max[..., None, :], nd.cone_axis[..., None, :], nd.cone_cos[..., None],
-                    nd.intensity[..., None, :])
+                    nd.intensity[..., None, :], None if nd.min_d2 is None else nd.min_d2[..., None])
     return jnp.max(jnp.where(scale > 0, b, 0.0) * scale, axis=-1)
 
 

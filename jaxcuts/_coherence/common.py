@@ -245,7 +245,8 @@ def _shade_tile(tarr, node, vis, x, n, wo, albedo, specular, exponent):
     i = jnp.maximum(node, 0)
     est = contribution(x[:, None], n[:, None], wo[:, None], albedo[:, None], specular[:, None],
                        exponent[:, None], tarr.kind[i], tarr.lpos[i], tarr.lnormal[i],
-                       tarr.intensity[i], (vis & (node >= 0)).astype(jnp.float32))
+                       tarr.intensity[i], (vis & (node >= 0)).astype(jnp.float32),
+                       None if tarr.clamp is None else tarr.clamp[0][i])
     return jnp.sum(est, axis=1)
 
 

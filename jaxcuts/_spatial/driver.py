@@ -370,14 +370,16 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
                    sample_share: float | None = None, prune: bool | None = None,
                    local_budget: float | None = None, min_cluster: int | None = None,
                    over_split: bool = False, return_cut: bool = False,
-                   progress: bool = False) -> SpatialResult:
+                   progress: bool = False, clustering: Clustering | None = None) -> SpatialResult:
     """The paper's cut search for every shading point (docs/design.md §4).
 
     `tree`, `lights`: the light tree and its lights; `points`: `ShadingPoints` in scan order;
     `materials`: the scene's `MaterialTable`; `visibility_fn(x, n, light_index) -> bool`: shadow
     rays; `bbox`: the scene's box for the grid; `error_ratio`, `max_cut`: the Lightcuts criterion;
     the method's options as in `SpatialOptions` (None: the `DEFAULT_*`); `over_split`: count the
-    over-split nodes (``time_over_split_s``); `return_cut`: keep every final cut.
+    over-split nodes (``time_over_split_s``); `return_cut`: keep every final cut; `clustering`:
+    the points' clusters when already made (`cluster_points` of the same grid and angle: a render
+    split into parts clusters once, docs/design.md §8).
 
     **Returns:** a `SpatialResult`; its `stats`: ``clusters``, ``points_per_cluster_mean``,
     ``clustering_rounds``, ``fallback_points``, ``initial_cut_size_mean`` /
@@ -395,7 +397,9 @@ def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, erro
     grid = make_grid(bbox, grid_res)  # 1. the grid
     cell = grid.cell_of(points.position)
     t1 = time.perf_counter()
-    clustering = cluster_points(cell, points.normal, points.material, angle_deg)  # 2. clusters
+    if clustering is None:
+        clustering = cluster_points(cell, points.normal, materials.group[points.material],
+                                    angle_deg)  # 2. clusters (a texture's texels are one material)
     t2 = time.perf_counter()
     stats: dict = dict(time_grid_s=t1 - t0, time_clustering_s=t2 - t1)
     waves_ = assign_waves(clustering, s)  # samples first, small clusters fall back

@@ -30,18 +30,19 @@ def cell_corner_bound(pt, nd):
     return _cell_corner_components(comp(pt.x), comp(pt.n), comp(pt.wo), comp(pt.albedo),
                                    comp(pt.specular), pt.exponent, nd.kind, comp(nd.bbox_min),
                                    comp(nd.bbox_max), comp(nd.cone_axis), nd.cone_cos,
-                                   comp(nd.intensity), pt.extra)
+                                   comp(nd.intensity), pt.extra, min_d2=nd.min_d2)
 
 
 def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max,
-                            cone_axis, cone_cos, intensity, corners):
+                            cone_axis, cone_cos, intensity, corners, min_d2=None):
     """`cell_corner_bound` with every vector a tuple of its components (the form of
     `jaxcuts._bounds.error_bound_components`, which XLA:CPU fuses into a few vectorized loops)
     and `corners` ``(..., 8, 3)``, against which `G_upper` runs on a last axis of 8. In the
     kernels the representatives' searches take less than half the time of the array form they
     replaced (`M_upper` and `G_upper` on ``(..., 3)`` arrays; study, 320x240: 0.19 s against
     0.43-0.53 s); unrolled over the corners it compiled twice as long (docs/experiments.md,
-    *Compilation*)."""
+    *Compilation*). `min_d2`: the nodes' least squared bound distance (`jaxcuts._bounds.G_upper`),
+    None when no light is bounded."""
     import jax.numpy as jnp
 
     from .._bounds import _G_upper, _M_upper, _times_g
@@ -50,7 +51,8 @@ def _cell_corner_components(x, n, wo, albedo, specular, exponent, kind, bbox_min
     m = _M_upper(x, n, wo, albedo, specular, exponent, kind, bbox_min, bbox_max)
     last = lambda v: tuple(c[..., None] for c in v)  # noqa: E731 - against the corners' axis
     g = jnp.min(_G_upper(tuple(corners[..., k] for k in range(3)), kind[..., None],
-                         last(bbox_min), last(bbox_max), last(cone_axis), cone_cos[..., None]),
+                         last(bbox_min), last(bbox_max), last(cone_axis), cone_cos[..., None],
+                         None if min_d2 is None else min_d2[..., None]),
                 axis=-1)
     mi = ((m[0] * intensity[0]) * LUMA[0] + (m[1] * intensity[1]) * LUMA[1]
           + (m[2] * intensity[2]) * LUMA[2])

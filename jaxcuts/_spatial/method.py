@@ -145,7 +145,7 @@ def render_spatial(ctx):
                          quorum=opts.quorum, local=opts.local, threshold_scale=opts.threshold_scale,
                          sample_share=opts.sample_share, prune=opts.prune,
                          local_budget=opts.local_budget, min_cluster=opts.min_cluster, over_split=opts.count_over_split,
-                         progress=ctx.progress)
+                         progress=ctx.progress, clustering=getattr(ctx, "hints", {}).get("clustering"))
     cl = res.clustering
     final_steps = res.cuts_used[-1].steps if res.cuts_used else res.initial.steps
     share = (final_steps / np.maximum(cl.size, 1))[res.cluster] if cl.num_clusters else 0.0

@@ -16,7 +16,9 @@ Writes ``pareto.json`` (every row, with the render statistics) and ``pareto.png`
 scene: mean error on top, p95 below, against warm seconds, one line per method through its ratios)
 into `--out` (default: the current directory), and prints the rows as a Markdown table.
 ``--from-json FILE`` redraws the plot of an earlier run; ``--quick`` is a smoke run (the Cornell
-box at 32x24, ratios 1 % and 4 %, 50 pixels).
+box at 32x24, ratios 1 % and 4 %, 50 pixels). ``--mitsuba MAX_SPP`` adds Mitsuba 3's ``direct``
+on the same lights at 1, 2, 4 ... MAX_SPP samples a pixel, its error against its own 1024-spp
+render on the same pixels (`jaxcuts.bench.peers.pareto_rows`).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from ._common import error_stats, loaded_scenes, markdown_table, sample_pixels, 
 
 METHODS = ("lightcuts", "spatial", "reconstruction", "coherent")
 RATIOS = (0.005, 0.01, 0.02, 0.04)
-COLOURS = {"lightcuts": "k", "spatial": "C0", "reconstruction": "C1", "coherent": "C2"}
+COLOURS = {"lightcuts": "k", "spatial": "C0", "reconstruction": "C1", "coherent": "C2", "mitsuba": "C3"}
 
 COLUMNS = [
     ("scene", "scene", ""), ("method", "method", ""), ("error_ratio", "error ratio", ".1%"),
@@ -111,14 +113,14 @@ def plot(rows: list[dict], path) -> Path | None:
             ax = axes[i, j]
             for m in methods:
                 pts = sorted((r for r in rows if r["scene"] == name and r["method"] == m and r.get(key) is not None),
-                             key=lambda r: r["error_ratio"])
+                             key=lambda r: r["error_ratio"] if r["error_ratio"] is not None else -r["spp"])
                 if not pts:
                     continue
                 xs, ys = [r["time_s"] for r in pts], [100 * r[key] for r in pts]
                 ax.plot(xs, ys, "o-", color=COLOURS.get(m), label=m, ms=4)
                 for r, x, y in zip(pts, xs, ys):
-                    ax.annotate(f"{100 * r['error_ratio']:g}%", (x, y), textcoords="offset points", xytext=(4, 3),
-                                fontsize=7, color=COLOURS.get(m))
+                    ax.annotate(r.get("label") or f"{100 * r['error_ratio']:g}%", (x, y), textcoords="offset points",
+                                xytext=(4, 3), fontsize=7, color=COLOURS.get(m))
             ax.set_xscale("log")
             ax.set_yscale("log")
             for axis in (ax.xaxis, ax.yaxis):  # plain numbers at 1, 2, 5 x 10^k
@@ -131,7 +133,9 @@ def plot(rows: list[dict], path) -> Path | None:
             ax.set_title(f"{name}, {res}" if i == 0 else None)
             if i == 0 and j == 0:
                 ax.legend(fontsize=8)
-    fig.suptitle("error against exact vs time; labels: error_ratio (lower left is better)", fontsize=10)
+    peer = ("\nmitsuba: error against its own converged render, labels: spp"
+            if any(r["method"] == "mitsuba" for r in rows) else "")
+    fig.suptitle(f"error against exact vs time; labels: error_ratio{peer} (lower left is better)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,6 +157,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=".", help="directory for pareto.json and pareto.png (default: .)")
     p.add_argument("--from-json", default=None, help="only redraw the plot of a pareto.json written before")
     p.add_argument("--quick", action="store_true", help="smoke run: cornell 32x24, ratios 1%% and 4%%, 50 pixels")
+    p.add_argument("--mitsuba", type=int, default=0, metavar="MAX_SPP",
+                   help="add Mitsuba 3's direct at 1, 2, 4 ... MAX_SPP spp, its error against its own 1024-spp "
+                        "render (jaxcuts.bench.peers; labels: spp)")
     args = p.parse_args(argv)
     if any(not 0 < r < 1 for r in args.ratios):
         p.error("--ratios: each must be in (0, 1), e.g. 0.02 for 2 %")
@@ -170,6 +177,11 @@ def main(argv=None) -> int:
     for scene in loaded_scenes(args):
         rows += measure_scene(scene, methods=args.methods, ratios=sorted(args.ratios), pixels=args.pixels,
                               repeats=max(1, args.repeats), seed=args.seed, log=lambda m: print(m, flush=True))
+        if args.mitsuba:
+            from .peers import pareto_rows
+
+            rows += pareto_rows(scene, pixels=args.pixels, seed=args.seed, max_spp=args.mitsuba,
+                                log=lambda m: print(m, flush=True))
     print()
     print(markdown_table(rows, COLUMNS))
     print(f"\n{args.width}x{args.height}, total {time.perf_counter() - t_all:.0f} s; error: relative luminance "
