@@ -230,6 +230,29 @@ class Tracer:
         return old
 
 
+class SurfaceTracer:
+    """Closest hits against triangles of their own, apart from the scene's `Tracer` (whose
+    statistics it leaves alone): the area emitters the camera sees (`jaxcuts._background`).
+    `face_normal` is each triangle's unit normal from its winding, ``(v1 - v0) x (v2 - v0)``."""
+
+    def __init__(self, triangles):
+        tris = np.ascontiguousarray(triangles, np.float32).reshape(-1, 3, 3)
+        g = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+        self.face_normal = (g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)).astype(np.float32)
+        self.triangles = tris
+        self._scene = rtcore_scene.EmbreeScene()
+        self._mesh = TriangleMesh(self._scene, tris)
+        self.threads = num_threads()
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.rays_traced = 0
+        self.seconds = 0.0
+
+    __getstate__ = Tracer.__getstate__
+    _map = Tracer._map
+    intersect = Tracer.intersect
+    set_threads = Tracer.set_threads
+
+
 class LightVisibility:
     """``visibility(x, n, light_index) -> bool`` between shading points and the lights of `lights`
     (the `visibility_fn` of `jaxcuts._cuts.search`).

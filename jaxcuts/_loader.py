@@ -96,10 +96,10 @@ files but flat and typed::
 Conventions and choices (docs/design.md is silent on these):
 
 - **Emitters are not geometry.** Area emitters, environment maps and VPLs are point / directional
-  lights only: they do not occlude and the camera does not see area emitters or VPLs. Put a fixture
-  (a thin box) just behind an emitter if it should be visible; the shipped scenes do. An
-  environment's map is what camera rays that miss see (`Scene.environments`,
-  `jaxcuts._background`; ``render(..., hide_environment=True)`` keeps the misses black).
+  lights only: they do not occlude. The camera sees an area emitter's radiance where a camera ray
+  reaches its emitting side before any geometry (`Scene.emitters`), and an environment's map where
+  camera rays miss (`Scene.environments`); VPLs are never seen (`jaxcuts._background`;
+  ``render(..., hide_emitters=True)`` keeps both black).
 - **VPLs are traced last**, after every other light exists, from all the non-VPL lights together
   (`jaxcuts._sources.instant_radiosity`), with the Embree scene that later renders reuse
   (`Scene.with_lights` keeps it).
@@ -407,8 +407,11 @@ def _make_mesh(v, f, material, smooth: bool, name: str, source: str) -> Mesh:
     return Mesh(v, f, material=material, normals=normals, name=name, source=source)
 
 
-def _area_emitter(light: dict, kind: str, where: str, seeds) -> list[Lights]:
+def _area_emitter(light: dict, kind: str, where: str, seeds, emitters: list | None = None) -> list[Lights]:
+    """An analytic emitter entry's lights, one emitter per centre; each one's surface, as the
+    camera sees it, is appended to `emitters` (`jaxcuts._background.AreaEmitter`)."""
     from . import _sources as src
+    from ._background import AreaEmitter
 
     count = _count(light, "count", where)
     radiance = _rgb_field(light, "radiance", where)
@@ -420,24 +423,31 @@ def _area_emitter(light: dict, kind: str, where: str, seeds) -> list[Lights]:
         for j, c in enumerate(centres):
             seed = seeds(j)
             if kind == "rectangle":
-                out.append(src.rectangle_emitter(c, _vector(light, "edge_u", where),
-                                                 _vector(light, "edge_v", where), radiance, count,
-                                                 seed=seed, two_sided=_boolean(light, "two_sided", where,
-                                                                               default=False)))
+                edge_u, edge_v = _vector(light, "edge_u", where), _vector(light, "edge_v", where)
+                two_sided = _boolean(light, "two_sided", where, default=False)
+                out.append(src.rectangle_emitter(c, edge_u, edge_v, radiance, count, seed=seed,
+                                                 two_sided=two_sided))
+                surface = AreaEmitter.rectangle(c, edge_u, edge_v, radiance, two_sided=two_sided)
             elif kind == "cylinder":
-                out.append(src.cylinder_emitter(c, _vector(light, "axis", where, default=(0.0, 1.0, 0.0),
-                                                           nonzero=True),
-                                                _number(light, "radius", where, lo=0, lo_open=True),
-                                                _number(light, "height", where, lo=0, lo_open=True),
-                                                radiance, count, seed=seed))
+                axis = _vector(light, "axis", where, default=(0.0, 1.0, 0.0), nonzero=True)
+                radius = _number(light, "radius", where, lo=0, lo_open=True)
+                height = _number(light, "height", where, lo=0, lo_open=True)
+                out.append(src.cylinder_emitter(c, axis, radius, height, radiance, count, seed=seed))
+                surface = AreaEmitter.cylinder(c, axis, radius, height, radiance)
             else:
-                out.append(src.sphere_emitter(c, _number(light, "radius", where, lo=0, lo_open=True),
-                                              radiance, count, seed=seed))
+                radius = _number(light, "radius", where, lo=0, lo_open=True)
+                out.append(src.sphere_emitter(c, radius, radiance, count, seed=seed))
+                surface = AreaEmitter.sphere(c, radius, radiance)
+            if emitters is not None:
+                emitters.append(surface)
     return out
 
 
-def _mesh_emitter(light: dict, where: str, per_entry: dict, seed: int) -> Lights:
+def _mesh_emitter(light: dict, where: str, per_entry: dict, seed: int, emitters: list | None = None) -> Lights:
+    """A mesh emitter entry's lights; its triangles, as the camera sees them, are appended to
+    `emitters` (`jaxcuts._background.AreaEmitter`)."""
     from ._assets import LIGHT_PATTERN, find_groups, mesh_emitter
+    from ._background import AreaEmitter
 
     ref = light.get("mesh", _REQUIRED)
     if ref is _REQUIRED:
@@ -457,7 +467,10 @@ def _mesh_emitter(light: dict, where: str, per_entry: dict, seed: int) -> Lights
     radiance = _rgb_field(light, "radiance", where)
     two_sided = _boolean(light, "two_sided", where, default=False)
     with _context(where):
-        return mesh_emitter(chosen, radiance, count, seed=seed, two_sided=two_sided)
+        lights = mesh_emitter(chosen, radiance, count, seed=seed, two_sided=two_sided)
+    if emitters is not None:
+        emitters.append(AreaEmitter.meshes(chosen, radiance, two_sided=two_sided))
+    return lights
 
 
 def _environment(light: dict, where: str, base_dir: Path, seed: int, environments: list) -> Lights:
@@ -551,14 +564,15 @@ def _build(data, base_dir: Path, src: str, width, height, progress) -> Scene:
     _log(progress, f"{src}: {n_tri:,} triangles in {len(meshes)} meshes ({t_geometry:.2f} s)")
     t0 = time.perf_counter()
     environments: list = []  # what the camera sees on a miss (jaxcuts._background)
+    emitters: list = []  # the area emitters' surfaces the camera sees (jaxcuts._background)
     primary_lights, vpl_entries, light_info = _primary_lights(data, per_entry, base_dir, scene_seed,
-                                                              environments)
+                                                              environments, emitters)
     t_lights = time.perf_counter() - t0
     if vpl_entries and len(primary_lights) == 0:
         raise _Err(f"{vpl_entries[0][2]}: VPLs need at least one non-VPL light to be traced from")
     with _context("scene"):
         scene = Scene(meshes, primary_lights, camera, name=name, source=src,
-                      environments=environments)
+                      environments=environments, emitters=emitters)
     _log(progress, f"{src}: {len(primary_lights):,} lights sampled ({t_lights:.2f} s)")
     t_vpl = t_embree = 0.0
     if vpl_entries:
@@ -614,10 +628,11 @@ def _materials(data: dict) -> dict:
     return materials
 
 
-def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int, environments: list):
+def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int, environments: list,
+                    emitters: list | None = None):
     """[[light]] but VPLs: ``(the lights, concatenated; the VPL entries as (index, table, field,
     seed) to trace later; one info dict per non-VPL entry)``; each environment entry's map is
-    appended to `environments`."""
+    appended to `environments`, each area emitter's surface to `emitters`."""
     entries = data.get("light")
     if entries is None or (isinstance(entries, list) and not entries):
         raise _Err("light: the scene has no lights (add at least one [[light]] table)")
@@ -643,9 +658,9 @@ def _primary_lights(data: dict, per_entry: dict, base_dir: Path, scene_seed: int
         if kind in ("omni", "oriented", "directional"):
             lights = [_explicit(light, kind, where)]
         elif kind == "mesh":
-            lights = [_mesh_emitter(light, where, per_entry, seeds(0))]
+            lights = [_mesh_emitter(light, where, per_entry, seeds(0), emitters)]
         elif kind in ("rectangle", "cylinder", "sphere"):
-            lights = _area_emitter(light, kind, where, seeds)
+            lights = _area_emitter(light, kind, where, seeds, emitters)
         else:
             lights = [_environment(light, where, base_dir, seeds(0), environments)]
         n = sum(len(x) for x in lights)

@@ -737,6 +737,7 @@ def _settings(mscene, overrides) -> tuple[dict, int]:
 
 
 def _build(mscene, overrides, approximate, src, width, height, progress, t_parse) -> Scene:
+    from ._background import AreaEmitter
     from ._loader import _camera, _derived_seed, _log, _scene_table, _with_vpls
 
     data, spp = _settings(mscene, overrides)
@@ -744,7 +745,7 @@ def _build(mscene, overrides, approximate, src, width, height, progress, t_parse
     camera = _camera(data, width, height)
     area_t, env_t, vpl_t = data["light"]
     t0 = time.perf_counter()
-    meshes, emitting = [], []
+    meshes, emitting, surfaces = [], [], []
     for shape, extra, name in _flatten(mscene):
         mesh, where = _shape_mesh(shape, extra, name, src, approximate)
         meshes.append(mesh)
@@ -756,6 +757,7 @@ def _build(mscene, overrides, approximate, src, width, height, progress, t_parse
                 em = Mesh(mesh.vertices, mesh.faces[:, ::-1], material=mesh.material, name=name)
             area = _scalar(shape.surface_area()) if extra is None else 0.0
             emitting.append((em, le, area, f"{where}: area emitter"))
+            surfaces.append(AreaEmitter.meshes(em, le))  # one-sided, as Mitsuba's area lights
     if not meshes:
         raise _Err("shapes: the scene has no shapes")
     t_geometry = time.perf_counter() - t0
@@ -801,7 +803,7 @@ def _build(mscene, overrides, approximate, src, width, height, progress, t_parse
     t_lights = time.perf_counter() - t0
     with _context("scene"):
         scene = Scene(meshes, primary, camera, name=Path(src).stem if not src.startswith("<") else "mitsuba",
-                      source=src, environments=backgrounds)
+                      source=src, environments=backgrounds, emitters=surfaces)
     _log(progress, f"{src}: {len(primary):,} lights sampled ({t_lights:.2f} s)")
     photons = _count(vpl_t, "photons", "light.vpl", lo=0, hi=MAX_PHOTONS)
     t_embree = t_vpl = 0.0
@@ -809,6 +811,9 @@ def _build(mscene, overrides, approximate, src, width, height, progress, t_parse
         seed = vpl_t.get("seed", _derived_seed(scene_seed, 2, 0))
         scene, t_embree, t_vpl = _with_vpls(scene, primary, [(len(info), vpl_t, "light.vpl", seed)], info,
                                             src, progress)
+    integrator = mscene.integrator()
+    if integrator is not None and bool(getattr(integrator, "hide_emitters", False)):
+        scene.info["hide_emitters"] = True  # `render`'s default for the scene (the file's integrator)
     scene.info.update(file=src, seed=scene_seed, spp=spp, light_entries=info,
                       light_counts=scene.lights.counts(), time_geometry_s=t_geometry,
                       time_lights_s=t_lights, time_embree_build_s=t_embree, time_vpl_s=t_vpl,

@@ -180,9 +180,10 @@ def check_options(opts: dict, *, spp: int = 1, width: int | None = None, height:
     return opts
 
 
-def gbuffer(scene: Scene, *, spp: int = 1, seed: int = 0):
+def gbuffer(scene: Scene, *, spp: int = 1, seed: int = 0, rays: bool = False):
     """Trace camera rays. Returns (GBuffer of the first sample, all points incl. misses, hit mask,
-    seconds). Points are in scan order: pixel-major, then sample."""
+    seconds), and with `rays` a fifth item ``(origins (P, 3), hit distances (P,) along the
+    directions -wo, inf for a miss)``. Points are in scan order: pixel-major, then sample."""
     tracer = tracer_for(scene)
     cam = scene.camera
     t0 = time.perf_counter()
@@ -209,6 +210,8 @@ def gbuffer(scene: Scene, *, spp: int = 1, seed: int = 0):
                         np.repeat(np.arange(h * w, dtype=np.int64), spp),
                         np.tile(np.arange(spp, dtype=np.int32), h * w))
     assert len(pts) == n
+    if rays:
+        return gb, pts, surf.hit, seconds, (o, hits.t)
     return gb, pts, surf.hit, seconds
 
 
@@ -244,7 +247,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
            grid_res: int = 40, angle_deg: float = 10.0, seed: int = 0, spp: int = 1,
            width: int | None = None, height: int | None = None, pixels=None, progress: bool = False,
            workers: int | None = None, scheduler: str | None = None, part_points: int | None = None,
-           hide_environment: bool = False, count_vpl_bound: bool = False,
+           hide_emitters: bool | None = None, count_vpl_bound: bool = False,
            **method_options) -> RenderResult:
     """Render `scene` with one of the methods ("exact", "lightcuts", "spatial", "reconstruction",
     "coherent").
@@ -268,8 +271,11 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
       ``"tcp://host:port"`` of a Dask cluster that runs the parts instead. `part_points`: shading
       points per part at least
       (`jaxcuts._parallel.PART_POINTS`; fewer points: one part, in this process).
-    - `hide_environment`: keep the camera's misses black instead of showing the scene's
-      environment there (`jaxcuts._background`; not a light path: no cut or statistic changes).
+    - `hide_emitters`: keep the camera's misses black instead of showing the scene's
+      environment there, and do not show the area emitters the camera rays hit (`jaxcuts._background`,
+      Mitsuba's integrator option of that name; not a light path: no cut or statistic changes).
+      Default (None): the scene's ``info["hide_emitters"]`` (a Mitsuba file's integrator sets it),
+      else False.
     - `count_vpl_bound`: measure the light the VPL bound removed (``vpl_bound_removed_image``,
       ``vpl_bound_removed``: `jaxcuts._vpl_bound`), when some light is bounded. A statistic that
       costs time (shadow rays of its own, 1.7 % of a temple render), so it is off, as the spatial
@@ -300,7 +306,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     tracer.reset_stats()
     threads = tracer.set_threads(workers) if explicit_workers else None  # workers=1: one core
     try:
-        gb, pts, hit, t_camera = gbuffer(scene, spp=spp, seed=seed)
+        gb, pts, hit, t_camera, (ray_origin, ray_t) = gbuffer(scene, spp=spp, seed=seed, rays=True)
         subset, points = _shaded_points(pts, hit, pixels, h, w)
         camera_rays = tracer.rays_traced
         tracer.reset_stats()
@@ -312,9 +318,12 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
             tracer.set_threads(threads)
     t_image = time.perf_counter()
     image, maps, stats = _assemble(out, points, method, h, w, spp)
-    from ._background import add_background  # the environment on the misses (docs/design.md §1)
+    from ._background import add_background  # the environment and emitters seen (docs/design.md §1)
 
-    image = add_background(scene, image, pts.wo, hit, pts.pixel, spp, subset=subset, hide=hide_environment)
+    if hide_emitters is None:
+        hide_emitters = scene.info.get("hide_emitters", False)
+    image = add_background(scene, image, pts.wo, hit, pts.pixel, spp, subset=subset, hide=hide_emitters,
+                           origins=ray_origin, t=ray_t, threads=workers if explicit_workers else None)
     stats["time_image_s"] = time.perf_counter() - t_image
     stats.setdefault("shadow_rays", int(tracer.rays_traced))
     if count_vpl_bound:  # the VPL bound's removed energy ({} when no light is bounded)

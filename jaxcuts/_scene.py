@@ -296,16 +296,20 @@ class Scene:
     - `name`, `source`: for messages and statistics.
     - `environments`: what camera rays that miss see (`jaxcuts._background.EnvironmentMap`s; the
       loader adds one per environment light; default none: black).
+    - `emitters`: the area emitters' surfaces that camera rays see (`jaxcuts._background.AreaEmitter`s,
+      their radiance shown where a camera ray hits their emitting side; the loaders add one per
+      area emitter; default none). They are not geometry: nothing else sees them.
 
     The scene caches derived structures (Embree scene, light tree, compiled search functions) in
     `scene.cache`; they are rebuilt only when what they depend on changes (seed of the tree, ...).
     """
 
     def __init__(self, meshes, lights, camera: Camera | None = None, name: str = "scene",
-                 source: str | None = None, info: dict | None = None, *, environments=()):
+                 source: str | None = None, info: dict | None = None, *, environments=(), emitters=()):
         from ._lights import Lights
 
         self.environments = tuple(environments)
+        self.emitters = tuple(emitters)
         self.name = name
         self.source = source
         meshes = list(meshes)

@@ -1,7 +1,7 @@
 """The `jaxcuts` command line.
 
     jaxcuts render SCENE [-o out.exr|.hdr|.pfm|.png] [--method M] [--width W --height H] [--seed S]
-                         [--spp N] [--stats out.json] [--quiet] [--hide-environment] [-D key=value ...]
+                         [--spp N] [--stats out.json] [--quiet] [--hide-emitters] [-D key=value ...]
                          [--workers N] [--scheduler tcp://HOST:PORT]
     jaxcuts bench {build,workers,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks,spikes,peers} [...]
     jaxcuts fetch [NAME ...] [--list]
@@ -54,8 +54,10 @@ def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("--angle-deg", type=float, default=10.0, help="spatial method: normal angle threshold")
     p.add_argument("--stats", help="write the statistics as JSON to this file")
     p.add_argument("--no-png", action="store_true", help="do not write PNG previews")
-    p.add_argument("--hide-environment", action="store_true",
-                   help="black where camera rays miss, instead of the scene's environment map or sky")
+    p.add_argument("--hide-emitters", action="store_true", default=None,
+                   help="black where camera rays miss, instead of the scene's environment map or sky, "
+                        "and area emitters not shown where camera rays hit them (default: shown, "
+                        "unless a Mitsuba file's integrator sets hide_emitters)")
     p.add_argument("--threads", type=int, help="Embree tracing threads (default: all cores)")
     p.add_argument("--workers", type=int,
                    help="worker processes the render is split over (1: this process on one core; "
@@ -107,7 +109,7 @@ def _cmd_render(args) -> int:
                     grid_res=args.grid_res, angle_deg=args.angle_deg, seed=args.seed,
                     spp=scene.info.get("spp", 1) if args.spp is None else args.spp,
                     width=args.width, height=args.height, progress=not args.quiet, workers=args.workers,
-                    scheduler=args.scheduler, hide_environment=args.hide_environment)
+                    scheduler=args.scheduler, hide_emitters=args.hide_emitters)
     result.stats["time_scene_load_s"] = t_load
     written = save_result(result, out, png=not args.no_png)
     if args.stats:

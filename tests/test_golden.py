@@ -71,7 +71,7 @@ def scene(request, scenes_dir):
 @pytest.mark.parametrize("workers", [1, 2])  # a render's parts do not depend on it (docs/design.md §8)
 @pytest.mark.parametrize("method", METHODS)
 def test_results_are_bit_for_bit_the_recorded_ones(scene, method, workers):
-    res = jc.render(scene, method, seed=1, workers=workers, hide_environment=True)
+    res = jc.render(scene, method, seed=1, workers=workers, hide_emitters=True)
     path = os.path.join(GOLDEN, f"{scene.name}_{method}.npz")
     nums = _numbers(res.stats)
     maps = {f"map_{k}": np.asarray(v) for k, v in res.maps.items()}

@@ -80,8 +80,32 @@ def test_cornell_box_import_matches_mitsuba():
     assert (scene.camera.width, scene.camera.height) == (40, 40)
     assert scene.info["spp"] == 64  # the sensor's sample count
     assert len(scene.lights) == 256 and set(np.unique(scene.lights.kind)) == {jc.ORIENTED}
-    image = jc.render(scene, "exact", spp=SPP).image
+    image = jc.render(scene, "exact", spp=SPP, hide_emitters=True).image
     assert_agree(image, mi.load_dict(d), integrator={"type": "direct", "hide_emitters": True})
+
+
+def test_cornell_box_light_seen_as_mitsuba_shows_it():
+    """The ceiling light's radiance where camera rays hit it, as Mitsuba's `direct` shows it; an
+    integrator's ``hide_emitters`` is the scene's default. 64 samples per pixel: the light, 18
+    times brighter than the walls, covers two rows of pixels only partly, and at 9 samples their
+    coverage alone moves the image's mean by 2 %."""
+    d = small_cornell_box()
+    spp = 64
+    scene = jc.from_mitsuba(d, {"light.vpl.photons": 0, "light.area.count": 64})
+    assert len(scene.emitters) == 1 and "hide_emitters" not in scene.info
+    image = jc.render(scene, "exact", spp=spp).image
+    assert_agree(image, mi.load_dict(d), spp=spp, integrator={"type": "direct"})
+    # The rest on rows 4-7 only (the light's), at 4 samples: what hides the light, not its value.
+    top = np.arange(4 * scene.camera.width, 8 * scene.camera.width)
+    shown = jc.render(scene, "exact", spp=4, pixels=top).image
+    hidden = jc.render(scene, "exact", spp=4, pixels=top, hide_emitters=True).image
+    assert (shown - hidden).max() > 10  # the light's pixels
+    d["integrator"] = {"type": "direct", "hide_emitters": True}
+    hiding = jc.from_mitsuba(d, {"light.vpl.photons": 0, "light.area.count": 64})
+    assert hiding.info["hide_emitters"] is True
+    np.testing.assert_array_equal(jc.render(hiding, "exact", spp=4, pixels=top).image, hidden)
+    np.testing.assert_array_equal(jc.render(hiding, "exact", spp=4, pixels=top, hide_emitters=False).image,
+                                  shown)
 
 
 def test_cornell_box_default_vpls_follow_the_integrator():
@@ -186,7 +210,7 @@ def test_xml_file_matches_mitsuba(xml_scene):
     assert counts["origin_area"] == 512 and counts["origin_environment"] == 512 and counts["kind_omni"] == 2
     # fov_axis x of 50 degrees on a 40 x 30 film: the vertical fov.
     assert np.isclose(scene.camera.fov_deg, np.degrees(2 * np.arctan(np.tan(np.radians(25)) * 30 / 40)), atol=1e-4)
-    image = jc.render(scene, "exact", spp=SPP, hide_environment=True).image
+    image = jc.render(scene, "exact", spp=SPP, hide_emitters=True).image
     assert_agree(image, mi.load_file(str(xml_scene)), integrator={"type": "direct", "hide_emitters": True})
 
 
@@ -208,7 +232,7 @@ def test_bitmap_reflectance_matches_mitsuba(tmp_path, filter_type):
          "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.2, 0.2, 0.2]}}}
     scene = jc.from_mitsuba(d, {"light.environment.count": 512})
     assert scene.meshes[0].texture is not None
-    image = jc.render(scene, "exact", spp=SPP, hide_environment=True).image
+    image = jc.render(scene, "exact", spp=SPP, hide_emitters=True).image
     assert_agree(image, mi.load_dict(d), integrator={"type": "direct", "hide_emitters": True})
     if filter_type == "nearest":  # the round trip: to_mitsuba exports the texels
         assert_agree(image, mi.load_dict(jc.to_mitsuba(scene, spp=SPP)))
@@ -244,7 +268,7 @@ def test_analytic_shapes_and_instances_match_mitsuba():
     assert sorted(names) == ["ball", "can", "floor", "i1/cube", "i2/cube", "lamp"]
     cubes = [m for m in scene.meshes if m.name.endswith("/cube")]
     assert np.allclose(sorted(m.vertices.mean(axis=0)[2] for m in cubes), [-0.8, 0.8], atol=1e-5)
-    image = jc.render(scene, "exact", spp=SPP).image
+    image = jc.render(scene, "exact", spp=SPP, hide_emitters=True).image
     assert_agree(image, mscene, integrator={"type": "direct", "hide_emitters": True})
 
 
