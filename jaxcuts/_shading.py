@@ -10,7 +10,10 @@ $$ L(x) = \\sum_{C \\in \\mathrm{cut}(x)} f_{m(x)}(\\omega_i, \\omega_o)\\, \\ma
 
 evaluated at the representative light of `C` (Walter et al., "Lightcuts", SIGGRAPH 2005, §3), with
 `f`, `G` from `jaxcuts._radiometry.contribution` (the same function the renderers call, so the
-image reproduces `result.image`). `shading_function` returns this image as a pure JAX function of a
+image reproduces `result.image` rendered with ``hide_emitters=True``: the environment and the area
+emitters the camera sees directly, `jaxcuts._background`, are added to an image after the
+shading, and are not part of it; render a target for `fit_intensities` the same way, or `mask`
+those pixels). `shading_function` returns this image as a pure JAX function of a
 params pytree, so `jax.grad`, `jax.jvp` and `jax.vmap` work through it.
 
 Memory: the fixed data are one flat list of the (point, node) pairs whose representative is
@@ -242,7 +245,8 @@ def shading_function(scene, result, *, chunk: int = DEFAULT_CHUNK):
       and ``"exponent"`` ``(K,)`` per material (Blinn-Phong; 0 for diffuse ones).
     - `f(params) -> (H, W, 3)`: the image (the box filter over the camera samples of `result`,
       zero at pixels that were not rendered), equal to `result.image` up to float32 rounding at
-      the original params. `f` is a `jax.tree_util.Partial` whose leaves are the fixed cut data:
+      the original params when `result` was rendered with ``hide_emitters=True`` (else it lacks
+      the emitters and the environment the camera sees). `f` is a `jax.tree_util.Partial` whose leaves are the fixed cut data:
       call it directly (it is jit-compiled inside), or pass it *as an argument* to your own
       `jax.jit` function (closing over it inside a `jit` would embed the data as constants).
 

@@ -74,7 +74,7 @@ def recon(scene):
 
 @pytest.fixture(scope="module")
 def recon_render(scene):
-    return jc.render(scene, "reconstruction", block_size=4)
+    return jc.render(scene, "reconstruction", block_size=4, hide_emitters=True)  # the stages' light only
 
 
 def test_corner_cuts_are_cuts_with_their_own_visibility(recon):
@@ -219,7 +219,7 @@ def coh(scene):
 
 @pytest.fixture(scope="module")
 def coh_render(scene):
-    return jc.render(scene, "coherent", max_block=8, min_block=2)
+    return jc.render(scene, "coherent", max_block=8, min_block=2, hide_emitters=True)  # the stages' light only
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import pytest
 import jaxcuts as jc
 from jaxcuts import _procedural as proc
 from jaxcuts import _sources as sources
+from jaxcuts._background import AreaEmitter
 from jaxcuts._lights import AREA, ENVIRONMENT, VPL
 from jaxcuts._loader import apply_overrides, load_scene, parse_overrides
 
@@ -82,7 +83,8 @@ def test_toml_and_api_build_the_same_scene(tmp_path):
         sources.rectangle_emitter((0, 2.5, 0), (0.5, 0, 0), (0, 0, 0.5), 5.0, 16, seed=7),
     ])
     cam = jc.Camera(eye=(0, 1, 4), target=(0, 1, 0), fov_deg=45.0, width=32, height=24)
-    api = jc.Scene([jc.Mesh(pv, pf, floor), jc.Mesh(bv, bf, shiny)], lights, cam, name="same")
+    panel = AreaEmitter.rectangle((0, 2.5, 0), (0.5, 0, 0), (0, 0, 0.5), 5.0)  # what the camera sees of it
+    api = jc.Scene([jc.Mesh(pv, pf, floor), jc.Mesh(bv, bf, shiny)], lights, cam, name="same", emitters=[panel])
 
     assert scene.name == "same" and scene.camera == api.camera
     assert scene.materials == api.materials
@@ -96,6 +98,7 @@ def test_toml_and_api_build_the_same_scene(tmp_path):
     a = jc.render(scene, "exact").image
     b = jc.render(api, "exact").image
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    assert np.any(np.all(a == 5.0, axis=-1))  # the panel's radiance, seen from below
     assert a.max() > 0
 
 
