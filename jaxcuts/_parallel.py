@@ -404,7 +404,7 @@ atexit.register(shutdown)
 # --------------------------------------------------------------------------------------------
 
 #: Stats that are the same in every part (the first part's is kept).
-SAME_STATS = ("tree_nodes", "grid_cells", "clustering_rounds", "capacities", "grid_shape", "coarsen")
+SAME_STATS = ("tree_nodes", "grid_cells", "clustering_rounds", "capacities", "grid_shape")
 #: Means over something else than the part's points: the stat that counts it.
 MEAN_WEIGHTS = {"initial_cut_size_mean": "clusters", "initial_cut_steps_mean": "clusters",
                 "leaf_pixels_mean": "leaves"}

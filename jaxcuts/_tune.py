@@ -417,7 +417,7 @@ def tune(scene, *, width: int | None = 96, height: int | None = 72, design: str 
     - `design`: ``"grid3"`` (default), ``"grid4"``, ... or ``"lhs"`` with `n_points`.
     - `grid_res_range`, `angle_range`: the box.
     - `seed`, `error_ratio`, `max_cut`: as for `jaxcuts.render`; `render_options` go to it too
-      (e.g. ``coarsen="waves"``). The over-split count is switched off (a diagnostic).
+      (e.g. ``spp=4``). The over-split count is switched off (a diagnostic).
     - `cost_model`: a `CostModel` (default `COST_MODEL`).
     - `verify`: render at the rounded optimum (else its cost is the surrogate's prediction).
     - `progress`: a callable receiving one line per render.

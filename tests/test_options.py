@@ -18,20 +18,19 @@ def test_every_method_has_a_frozen_options_class_with_the_common_fields(method):
 
 
 def test_method_specific_options_reach_their_method_and_typos_are_errors():
-    assert method_options("spatial", min_cluster=0, grid_res=7).min_cluster == 0
-    assert method_options("spatial", waves=4).waves == (4,)
+    opts = method_options("spatial", count_over_split=True, grid_res=7, angle_deg=20.0)
+    assert (opts.count_over_split, opts.grid_res, opts.angle_deg) == (True, 7, 20.0)
     assert method_options("reconstruction", block_size=4).block_size == 4
-    with pytest.raises(jc.SceneError, match="^min_clustr: not an option of method 'spatial'"):
-        method_options("spatial", min_clustr=0)
+    with pytest.raises(jc.SceneError, match="^grid_rez: not an option of method 'spatial'"):
+        method_options("spatial", grid_rez=40)
     with pytest.raises(jc.SceneError, match="^block_size: not an option of method 'lightcuts'"):
         method_options("lightcuts", block_size=4)
 
 
 @pytest.mark.parametrize("method, kw, field", [
-    ("spatial", dict(coarsen="merge"), "coarsen"),
-    ("spatial", dict(sample_share=0.0), "sample_share"),
-    ("spatial", dict(threshold_scale=0.5), "threshold_scale"),
-    ("spatial", dict(min_cluster=-1), "min_cluster"),
+    ("spatial", dict(grid_res=0), "grid_res"),
+    ("spatial", dict(angle_deg=-1.0), "angle_deg"),
+    ("spatial", dict(count_over_split="yes"), "count_over_split"),
     ("lightcuts", dict(split_fraction=2.0), "split_fraction"),
     ("lightcuts", dict(keep_cuts="yes"), "keep_cuts"),
     ("reconstruction", dict(block_size=0), "block_size"),
@@ -49,5 +48,12 @@ def test_render_rejects_an_unknown_option_before_any_work(scenes_dir):
     scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=8, height=6)
     with pytest.raises(jc.SceneError, match="^treshold_scale: not an option"):
         jc.render(scene, "spatial", treshold_scale=2.0)
+    # the spatial search's former options (fixed since, docs/experiments.md) are unknown names too
+    for name, value in (("coarsen", "none"), ("waves", 4), ("spread", False),
+                        ("split_fraction", 0.5), ("quorum", 0.5), ("local", 3),
+                        ("threshold_scale", 2.0), ("sample_share", 0.25), ("prune", True),
+                        ("local_budget", 0.0), ("min_cluster", 0)):
+        with pytest.raises(jc.SceneError, match=f"^{name}: not an option of method 'spatial'"):
+            jc.render(scene, "spatial", **{name: value})
     res = jc.render(scene, "lightcuts", keep_cuts=True)
     assert res.options["keep_cuts"] is True and res.options["grid_res"] == 40 and res.cuts is not None

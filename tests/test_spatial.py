@@ -162,8 +162,7 @@ def small_run():
         return tracer.visible(x, n, scene.lights, li)
 
     res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True, over_split=True,
-                         min_cluster=0)
+                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True, over_split=True)
     return scene, pts, tree, vis, res
 
 
@@ -192,14 +191,15 @@ def test_initial_cuts_are_valid_cuts_that_meet_the_coarsened_criterion(small_run
     node = jnp.asarray(init.cut)
     bound, est = evaluate_nodes(tarr, node, pt, jnp.ones(init.cut.shape, bool), cell_corner_bound)
     bound = np.asarray(bound)
-    from jaxcuts._spatial import DEFAULT_THRESHOLD_SCALE
+    from jaxcuts._spatial import THRESHOLD_SCALE
 
-    thr = 0.02 * DEFAULT_THRESHOLD_SCALE * np.asarray(jc.luminance(np.asarray(est, np.float64).sum(1)))
+    thr = 0.02 * THRESHOLD_SCALE * np.asarray(jc.luminance(np.asarray(est, np.float64).sum(1)))
     ok = (bound.max(1) <= thr * (1 + 1e-5)) | (init.size >= 200)
-    assert ok.all()
+    searched = init.steps > 0  # the small clusters' cut is the roots (the fallback)
+    assert searched.sum() > 10 and ok[searched].all()
     # coarser than the ordinary search at the representative, on average
-    rep_cuts = res.cut_size[cl.representative]
-    assert init.size.mean() < rep_cuts.mean()
+    rep_cuts = res.cut_size[cl.representative[searched]]
+    assert init.size[searched].mean() < rep_cuts.mean()
 
 
 def _corner_bound_reference(pt, nd):
@@ -258,18 +258,21 @@ def test_the_corner_bound_in_component_form_is_the_same_bound():
     np.testing.assert_allclose(np.asarray(cell_corner_bound(pt, nd)), want, rtol=1e-6, atol=0)
 
 
-def test_small_clusters_fall_back_to_the_roots(small_run):
-    """Clusters under `min_cluster` points search no representative and start their points from
+def test_small_clusters_fall_back_to_the_roots(small_run, monkeypatch):
+    """Clusters under `MIN_CLUSTER` points search no representative and start their points from
     the roots, in the first wave (beside the samples, never samples themselves): their cuts are
-    Lightcuts' exactly, and every cut still meets the criterion."""
+    Lightcuts' exactly, the other clusters' initial cuts are what they would be without the
+    fallback, and every cut still meets the criterion."""
     from jaxcuts._cuts import search
-    from jaxcuts._spatial import DEFAULT_MIN_CLUSTER, spatial_search
+    from jaxcuts._spatial import MIN_CLUSTER, driver, spatial_search
 
-    scene, pts, tree, vis, base = small_run
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, return_cut=True)
+    scene, pts, tree, vis, res = small_run
+    monkeypatch.setattr(driver, "MIN_CLUSTER", 0)  # the threshold of `searched_clusters`: none
+    base = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
+                          grid_res=6, angle_deg=15.0, max_cut=200)
+    assert base.stats["fallback_points"] == 0
     cl, init = res.clustering, res.initial
-    searched = cl.size >= DEFAULT_MIN_CLUSTER
+    searched = cl.size >= MIN_CLUSTER
     assert searched.any() and (~searched).any()
     k = len(tree.roots)
     np.testing.assert_array_equal(init.cut[~searched, :k], np.broadcast_to(tree.roots, ((~searched).sum(), k)))
@@ -284,13 +287,12 @@ def test_small_clusters_fall_back_to_the_roots(small_run):
     np.testing.assert_allclose(res.radiance[fb], lc.radiance, rtol=1e-6)
     _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res)
     # every point in the fallback: Lightcuts
+    monkeypatch.setattr(driver, "MIN_CLUSTER", 10 ** 6)
     all_fb = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                            grid_res=6, angle_deg=15.0, max_cut=200, min_cluster=10 ** 6)
+                            grid_res=6, angle_deg=15.0, max_cut=200)
     lc = search(tree, scene.lights, pts, scene.material_table, vis, max_cut=200)
     np.testing.assert_array_equal(all_fb.cut_size, lc.cut_size)
     assert all_fb.stats.get("initial_passes", 0) == 0 and all_fb.initial.steps.sum() == 0
-    with pytest.raises(ValueError, match="min_cluster"):
-        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, min_cluster=-1)
 
 
 def _assert_cuts_meet_the_criterion(scene, pts, tree, vis, res, max_cut=200):
@@ -334,32 +336,12 @@ def test_every_final_cut_is_valid_and_meets_the_lightcuts_criterion(small_run):
     size0 = res.start_size
     first = res.wave == 0  # the first wave starts from the representative's cut
     np.testing.assert_array_equal(size0[first], res.initial.size[res.cluster[first]])
-    own = res.search_steps - res.prune_steps  # samples also evaluate parents for their needed cuts
-    assert np.all(own >= size0)
-    assert np.all((own - size0) % 2 == 0)
-    assert res.stats["coarsen"] == "refine" and res.wave.max() == 1
-    np.testing.assert_array_equal(res.prune_steps[res.wave == 1], 0)
+    steps = res.search_steps
+    assert np.all(steps >= size0)
+    assert np.all((steps - size0) % 2 == 0)
+    np.testing.assert_array_equal(res.cut_size, size0 + (steps - size0) // 2)
+    assert res.wave.max() == 1
     assert res.over_split_all is not None and np.all(res.over_split <= res.over_split_all)
-
-
-def test_progressive_coarsening_keeps_valid_cuts(small_run):
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, base = small_run
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, coarsen="waves", waves=(1, 2),
-                         return_cut=True, min_cluster=0)
-    assert res.wave.max() == 2 and len(res.cuts_used) == 3
-    for cuts in res.cuts_used:
-        for k in range(0, res.clustering.num_clusters, 3):
-            assert covers_each_light_once(tree, cuts.cut[k])
-        np.testing.assert_array_equal((cuts.cut >= 0).sum(1), cuts.size)
-    # later waves start from cuts no finer than the earlier ones
-    assert np.all(res.cuts_used[2].size <= res.cuts_used[0].size)
-    np.testing.assert_array_equal(res.wave[res.clustering.representative], 0)
-    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
-        jc.luminance(base.radiance), 1e-6)
-    assert float(np.mean(rel)) < 0.01
 
 
 def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir, tmp_path):
@@ -376,15 +358,14 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
 
     scene = load_scene(path, width=64, height=48)
     exact = None
-    # the defaults (small clusters fall back to the roots), every cluster searched, big clusters
-    for grid_res, min_cluster in ((40, None), (40, 0), (8, None)):
-        opts = {} if min_cluster is None else dict(min_cluster=min_cluster)
-        r = jc.render(scene, "spatial", grid_res=grid_res, count_over_split=True, **opts)
+    # the defaults (small clusters fall back to the roots), big clusters
+    for grid_res in (40, 8):
+        r = jc.render(scene, "spatial", grid_res=grid_res, count_over_split=True)
         if exact is None:  # the exact sum on 600 hit pixels (the slow part of this test)
             px = sample_pixels(r.gbuffer, 600, seed=0)
             exact = jc.render(scene, "exact", pixels=px).pixel_values
         err, signed = relative_luminance_error(r.image.reshape(-1, 3)[px], exact, floor=1e-6)
-        assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, min_cluster, err.mean())
+        assert err.mean() <= 0.022 and np.percentile(err, 95) <= 0.055, (grid_res, err.mean())
         s = r.stats
         assert s["clusters"] >= 1 and s["search_steps_mean"] >= s["search_steps_points_mean"]
         assert "over_split_mean" in s and s["points_per_cluster_mean"] >= 1
@@ -394,7 +375,7 @@ def test_spatial_matches_exact_on_cornell_within_lightcuts_tolerance(scenes_dir,
 
 
 # --------------------------------------------------------------------------------------------
-# The progressive update by refinement: the meet of cuts, spread waves
+# The progressive update by refinement: the meet of cuts, spread samples
 # --------------------------------------------------------------------------------------------
 
 
@@ -461,79 +442,44 @@ def test_spread_rank_takes_evenly_spaced_points_first():
 
 
 def test_refine_later_waves_start_from_the_meet_of_the_first(small_run):
-    from jaxcuts._spatial import (DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET, DEFAULT_PRUNE,
-                                  DEFAULT_SAMPLE_SHARE, _needed_cuts, meet_of_cuts, node_bounds_at)
+    from jaxcuts._spatial import MIN_CLUSTER, meet_of_cuts
 
     scene, pts, tree, _, res = small_run
     first = res.wave == 0
     later_cut = res.cuts_used[1]
-    idx = np.nonzero(first)[0]
-    uc, grp = np.unique(res.cluster[idx], return_inverse=True)
-    needed = res.cut[idx]
-    if DEFAULT_PRUNE:  # the first wave's cuts as the samples needed them
-        sub = pts.subset(idx)
-        bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, needed)
-        needed, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, needed, bound,
-                                     res.radiance[idx], 0.02, start=res.initial.cut[res.cluster[idx]])
-        np.testing.assert_array_equal(evals, res.prune_steps[idx])
-    meet = meet_of_cuts(tree, needed, grp, len(uc))
+    size = res.clustering.size
+    samples = np.nonzero(first & (size[res.cluster] >= MIN_CLUSTER))[0]  # not the fallback's
+    uc, grp = np.unique(res.cluster[samples], return_inverse=True)
+    meet = meet_of_cuts(tree, res.cut[samples], grp, len(uc))
+    assert len(uc) > 4
     for j, k in enumerate(uc[::4]):
         want = sorted(int(x) for x in meet[4 * j] if x >= 0)
         assert sorted(int(x) for x in later_cut.cut[k] if x >= 0) == want
-    # the representative is in the first wave; its size per cluster: `waves[0]` = 16 points, or
-    # with a `sample_share` that share of the cluster, at least 4 (a budget) or `local`
+    # the representative is in the first wave; its size per cluster: an eighth of the cluster, 4
+    # to 16 points (the whole cluster where it is smaller, or falls back)
     assert np.all(res.wave[res.clustering.representative] == 0)
-    size = res.clustering.size
-    want = np.minimum(size, 16)
-    if DEFAULT_SAMPLE_SHARE is not None:
-        floor = 4 if DEFAULT_LOCAL_BUDGET is not None else DEFAULT_LOCAL
-        want = np.minimum(size, np.clip(np.ceil(DEFAULT_SAMPLE_SHARE * size), floor, 16))
+    want = np.minimum(size, np.clip(np.ceil(size / 8), 4, 16))
+    want = np.where(size >= MIN_CLUSTER, want, size)
     np.testing.assert_array_equal(np.bincount(res.cluster[first], minlength=len(size)), want)
-    assert np.any(res.wave == 1)
-
-
-@pytest.mark.parametrize("quorum", [0.5, 0.75])
-def test_meet_with_a_quorum_splits_the_nodes_that_enough_cuts_split(small_run, quorum):
-    from jaxcuts._spatial import meet_of_cuts
-
-    _, _, tree, _, _ = small_run
-    rng = np.random.default_rng(7)
-    cuts = [_random_cut(tree, rng, int(rng.integers(0, 60))) for _ in range(10)]
-    group = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, 2])
-    arr = np.full((len(cuts), max(map(len, cuts))), -1, np.int32)
-    for i, c in enumerate(cuts):
-        arr[i, :len(c)] = c
-    got = meet_of_cuts(tree, arr, group, 3, quorum=quorum)
-    for g in range(3):
-        members = [_strict_ancestors(tree, cuts[i]) for i in range(len(cuts)) if group[i] == g]
-        need = max(1, int(np.ceil(quorum * len(members) - 1e-9)))
-        split = {nd for s in members for nd in s if sum(nd in t for t in members) >= need}
-        row = [int(x) for x in got[g] if x >= 0]
-        assert covers_each_light_once(tree, row), g
-        for nd in row:  # the boundary of the split set
-            assert nd not in split and (tree.parent[nd] < 0 or int(tree.parent[nd]) in split)
-        assert len(row) == len(tree.roots) + len(split)
-    # quorum 1 is the meet
-    np.testing.assert_array_equal(meet_of_cuts(tree, arr, group, 3, quorum=1.0),
-                                  meet_of_cuts(tree, arr, group, 3))
+    assert np.any(res.wave == 1) and np.any(want < np.minimum(size, 16))
 
 
 def test_local_meets_are_the_meets_of_the_nearest_samples(small_run):
-    from jaxcuts._spatial import _local_meets, meet_of_cuts
+    from jaxcuts._spatial import LOCAL_CHOICES, _local_meets, meet_of_cuts
 
     _, pts, tree, _, res = small_run
     samples = np.nonzero(res.wave == 0)[0]
     later = np.nonzero(res.wave == 1)[0]
-    k = 3
-    rows, group, kp = _local_meets(tree, pts.position, res.cluster, later, samples, res.cut[samples], k)
-    assert np.all(kp == k)
+    rows, group, kp = _local_meets(tree, pts.position, res.cluster, later, samples, res.cut[samples])
+    # each cluster's number of samples, by leave-one-out
+    assert np.all(np.isin(kp, LOCAL_CHOICES)) and len(np.unique(kp)) > 1
     assert group.shape == later.shape and rows.shape[0] == group.max() + 1
     rng = np.random.default_rng(1)
     for i in rng.choice(len(later), size=min(25, len(later)), replace=False):
         p = later[i]
         same = samples[res.cluster[samples] == res.cluster[p]]
         d = np.linalg.norm(pts.position[same].astype(np.float64) - pts.position[p], axis=1)
-        near = same[np.argsort(d, kind="stable")[:k]]
+        near = same[np.argsort(d, kind="stable")[:kp[i]]]
         want = meet_of_cuts(tree, res.cut[near], np.zeros(len(near), int), 1)[0]
         assert sorted(int(x) for x in rows[group[i]] if x >= 0) == sorted(int(x) for x in want if x >= 0)
         # finer than (or equal to) the meet of all the cluster's samples
@@ -541,171 +487,12 @@ def test_local_meets_are_the_meets_of_the_nearest_samples(small_run):
         assert (rows[group[i]] >= 0).sum() >= (allm >= 0).sum()
 
 
-def test_local_meets_and_a_coarser_initial_cut_keep_valid_cuts(small_run):
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, base = small_run
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, local=3, threshold_scale=2.0,
-                         return_cut=True, min_cluster=0)
-    rng = np.random.default_rng(2)
-    for i in rng.choice(len(pts), size=min(100, len(pts)), replace=False):
-        assert covers_each_light_once(tree, res.cut[i]), i
-    # a higher threshold at the representative: coarser initial cuts
-    assert res.initial.size.sum() < base.initial.size.sum()
-    # each point's steps: the cut it started from plus two per split (plus, for samples, the
-    # parents evaluated for their needed cuts)
-    own = res.search_steps - res.prune_steps
-    assert np.all(own >= res.start_size)
-    assert np.all((own - res.start_size) % 2 == 0)
-    np.testing.assert_array_equal(res.cut_size, res.start_size + (own - res.start_size) // 2)
-    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
-        jc.luminance(base.radiance), 1e-6)
-    assert float(np.mean(rel)) < 0.01
-    with pytest.raises(ValueError, match="threshold_scale"):
-        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, threshold_scale=0.5)
-
-
-def test_first_wave_sized_per_cluster_with_sample_share(small_run):
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, base = small_run
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, sample_share=0.25, local=3,
-                         return_cut=True, min_cluster=0)
-    size = res.clustering.size
-    # ceil(share * size) samples per cluster, at least `local` (or the cluster), at most 16
-    want = np.minimum(np.clip(np.ceil(0.25 * size), 3, 16), size)
-    got = np.bincount(res.cluster[res.wave == 0], minlength=len(size))
-    np.testing.assert_array_equal(got, want)
-    assert np.all(res.wave[res.clustering.representative] == 0)
-    assert np.any(got < np.minimum(size, 16))  # some cluster got fewer samples than the default
-    for i in np.random.default_rng(3).choice(len(pts), size=min(60, len(pts)), replace=False):
-        assert covers_each_light_once(tree, res.cut[i]), i
-    with pytest.raises(ValueError, match="sample_share"):
-        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox, sample_share=0.0)
-
-
-# --------------------------------------------------------------------------------------------
-# The samples' needed cuts (prune=True)
-# --------------------------------------------------------------------------------------------
-
-
-def test_needed_cuts_merge_exactly_the_pairs_whose_parent_meets_the_criterion(small_run):
-    from jaxcuts._spatial import _needed_cuts, node_bounds_at
-
-    scene, pts, tree, _, res = small_run
-    rng = np.random.default_rng(11)
-    idx = rng.choice(len(pts), size=min(200, len(pts)), replace=False)
-    sub = pts.subset(idx)
-    cut = res.cut[idx]
-    bound = node_bounds_at(tree, scene.lights, sub, scene.material_table, cut)
-    radiance = res.radiance[idx]
-    rows, evals = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
-                               radiance, 0.02, levels=1)
-    # without the children's bounds (all 0) every sibling pair is evaluated
-    rows_all, evals_all = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut,
-                                       np.zeros_like(bound), radiance, 0.02, levels=1)
-    thr = 0.02 * jc.luminance(radiance)
-    merged_somewhere = False
-    for i in range(len(idx)):
-        nodes = [int(c) for c in cut[i] if c >= 0]
-        b = dict(zip(nodes, bound[i][cut[i] >= 0]))
-        parents = sorted({int(tree.parent[c]) for c in nodes if tree.parent[c] >= 0
-                          and int(tree.left[tree.parent[c]]) in b and int(tree.right[tree.parent[c]]) in b})
-        pb = node_bounds_at(tree, scene.lights, pts.subset(idx[i:i + 1]), scene.material_table,
-                            np.array([parents or [-1]], np.int32))[0]
-        merge = {p for p, e in zip(parents, pb) if e <= thr[i]}
-        want = sorted([c for c in nodes if int(tree.parent[c]) not in merge] + list(merge))
-        assert sorted(int(x) for x in rows_all[i] if x >= 0) == want, i
-        assert covers_each_light_once(tree, rows[i]), i
-        assert evals_all[i] == len(parents)
-        # the filter evaluates only pairs whose children's bounds fit under the threshold ...
-        fit = [p for p in parents if b[int(tree.left[p])] + b[int(tree.right[p])] <= thr[i]]
-        assert evals[i] == len(fit)
-        merged_somewhere |= bool(merge)
-    # ... and (the bound of a box covering the bounds inside it) loses no merge here
-    np.testing.assert_array_equal(rows, rows_all)
-    assert merged_somewhere and evals.sum() < evals_all.sum()
-    # level by level to the end: no pair of the needed cut has a parent that meets the criterion
-    deep, evals_deep = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
-                                    radiance, 0.02)
-    assert np.all(evals_deep >= evals) and np.all((deep >= 0).sum(1) <= (rows >= 0).sum(1))
-    for i in range(0, len(idx), 10):
-        nodes = {int(c) for c in deep[i] if c >= 0}
-        assert covers_each_light_once(tree, list(nodes)), i
-        parents = sorted({int(tree.parent[c]) for c in nodes if tree.parent[c] >= 0
-                          and int(tree.left[tree.parent[c]]) in nodes
-                          and int(tree.right[tree.parent[c]]) in nodes})
-        if parents:
-            pb = node_bounds_at(tree, scene.lights, pts.subset(idx[i:i + 1]), scene.material_table,
-                                np.array([parents], np.int32))[0]
-            assert np.all(pb > thr[i]), i
-    # counting: parents above the start cut are new evaluations, those in or below it were
-    # evaluated by the point's own search
-    roots = np.tile(np.asarray(tree.roots, np.int32), (len(idx), 1))
-    same, none_new = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
-                                  radiance, 0.02, start=roots)
-    np.testing.assert_array_equal(same, deep)
-    np.testing.assert_array_equal(none_new, 0)
-    _, all_new = _needed_cuts(tree, scene.lights, sub, scene.material_table, cut, bound,
-                              radiance, 0.02, start=cut)
-    np.testing.assert_array_equal(all_new, evals_deep)
-
-
-def test_pruned_samples_keep_valid_cuts_and_pay_their_evaluations(small_run):
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, base = small_run
-    kw = dict(grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(3, 5), return_cut=True,
-              min_cluster=0)
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         prune=True, **kw)
-    plain = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                           prune=False, **kw)
-    for i in np.random.default_rng(5).choice(len(pts), size=min(100, len(pts)), replace=False):
-        assert covers_each_light_once(tree, res.cut[i]), i
-    # samples (waves before the last) pay the parents they evaluate; the last wave pays none
-    last = res.wave == res.wave.max()
-    assert np.all(res.prune_steps[last] == 0) and res.prune_steps[~last].sum() > 0
-    np.testing.assert_array_equal(plain.prune_steps, 0)
-    own = res.search_steps - res.prune_steps
-    np.testing.assert_array_equal(res.cut_size, res.start_size + (own - res.start_size) // 2)
-    # the same samples reach the same cuts; later points start from coarser (or equal) meets
-    first = res.wave == 0
-    np.testing.assert_array_equal(res.cut[first], plain.cut[first])
-    assert res.start_size[~first].sum() < plain.start_size[~first].sum()
-    rel = np.abs(jc.luminance(res.radiance) - jc.luminance(base.radiance)) / np.maximum(
-        jc.luminance(base.radiance), 1e-6)
-    assert float(np.mean(rel)) < 0.01
-
-
-def test_later_waves_of_samples_are_spread_over_the_cluster(small_run):
-    from jaxcuts._spatial import spatial_search
-
-    scene, pts, tree, vis, _ = small_run
-    res = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, local=3, waves=(2, 4),
-                         over_split=False, min_cluster=0)
-    big = int(np.argmax(res.clustering.size))
-    members = np.nonzero(res.cluster == big)[0]  # scan order
-    size = len(members)
-    assert size >= 40
-    pos = {int(p): r for r, p in enumerate(members)}
-    first = sorted(pos[int(p)] for p in members[res.wave[members] == 0])
-    second = sorted(pos[int(p)] for p in members[res.wave[members] == 1])
-    assert first == [0, size // 2]
-    # the four of the second wave split what is left in four even parts, not its first four
-    left = [r for r in range(size) if r not in first]
-    assert second == [left[j * len(left) // 4] for j in range(4)]
-
-
 def test_leave_one_out_over_split_and_local_sizes(small_run):
     """`_loo_over_split` counts the nodes of the meet of the other samples' cuts strictly below
     the left-out sample's cut (a plain parent walk as the reference); `_local_sizes` gives each
-    cluster the smallest choice within the budget; `local_budget` runs end to end."""
+    cluster the smallest choice within the budget."""
     from jaxcuts._spatial import (LOCAL_CHOICES, _group_rows, _local_sizes, _loo_over_split,
-                                  meet_of_cuts, spatial_search)
+                                  meet_of_cuts)
 
     scene, pts, tree, vis, res = small_run
     left, right = np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32)
@@ -738,12 +525,6 @@ def test_leave_one_out_over_split_and_local_sizes(small_run):
     k_inf = _local_sizes(tree, pos, scl, table, res.cut[samples], 8, np.inf)
     assert np.all(k_inf[many] == LOCAL_CHOICES[0]) and np.all(k_inf[~many] == 8)
     assert np.all(_local_sizes(tree, pos, scl, table, res.cut[samples], 8, -1.0) == 8)
-    run = spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                         grid_res=6, angle_deg=15.0, max_cut=200, local_budget=1.0)
-    assert np.all(run.start_size > 0) and np.isfinite(run.radiance).all()
-    with pytest.raises(ValueError, match="local_budget"):
-        spatial_search(tree, scene.lights, pts, scene.material_table, vis, scene.bbox,
-                       grid_res=6, local_budget=-1.0)
 
 
 def test_over_split_counts_equal_a_plain_count(small_run):

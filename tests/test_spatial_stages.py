@@ -9,12 +9,11 @@ import pytest
 import jaxcuts as jc
 from helpers import covers_each_light_once
 from jaxcuts._spatial import driver as D
-from jaxcuts._spatial import (DEFAULT_LOCAL, DEFAULT_LOCAL_BUDGET, DEFAULT_MIN_CLUSTER,
-                              DEFAULT_SAMPLE_SHARE, DEFAULT_THRESHOLD_SCALE, DEFAULT_WAVES,
-                              LOCAL_CHOICES, cluster_points, make_grid)
+from jaxcuts._spatial import (LOCAL, LOCAL_CHOICES, MAX_SAMPLES, MIN_CLUSTER, MIN_SAMPLES,
+                              SAMPLE_SHARE, cluster_points, make_grid)
 
 W, H = 32, 24
-GRID_RES = 3  # big cells for a 32x24 image: clusters both under and over `min_cluster`
+GRID_RES = 3  # big cells for a 32x24 image: clusters both under and over `MIN_CLUSTER`
 
 
 @pytest.fixture(scope="module")
@@ -40,40 +39,23 @@ def setup(scenes_dir):
 def staged(setup):
     """The driver's loop run by hand, stage by stage, keeping what each stage returned."""
     scene, pb, grid, clustering = setup
-    s = D.resolve_settings()
-    waves = D.assign_waves(clustering, s)
-    initial, _ = D.representative_cuts(pb, s, grid, clustering, waves.searched)
+    waves = D.assign_waves(clustering)
+    initial, _ = D.representative_cuts(pb, grid, clustering, waves.searched)
     st = D.WaveState.start(initial, len(pb.points))
-    rec = dict(s=s, waves=waves, initial=initial, st=st, starts=[], parts=[], samples=[])
+    rec = dict(waves=waves, initial=initial, st=st, starts=[], parts=[], samples=[])
     last = int(waves.wave.max())
     for w in range(last + 1):
         idx = np.nonzero(waves.wave == w)[0]
         st.used.append(st.cuts)
-        starts = D.wave_starts(pb, s, st, clustering.cluster, idx, w > 0)
-        parts = D.search_wave(pb, s, st, idx, starts, "nodes")
+        starts = D.wave_starts(pb, st, clustering.cluster, idx, w > 0)
+        parts = D.search_wave(pb, st, idx, starts, True)
         rec["starts"].append((idx, starts))
         rec["parts"].append(parts)
         if w < last:
-            D.update_cluster_cuts(pb, s, st, clustering.cluster, idx, waves.fallback, parts, starts)
+            D.update_cluster_cuts(pb, st, clustering.cluster, idx, waves.fallback, parts)
             rec["samples"].append((st.samples.copy(), st.sample_cut.copy()))
-    rec["result"] = D.finish(pb, s, st, grid, clustering, initial, waves, {})
+    rec["result"] = D.finish(pb, st, grid, clustering, initial, waves, {})
     return rec
-
-
-def test_resolve_settings_fills_the_defaults_and_names_a_bad_option():
-    s = D.resolve_settings()
-    assert (s.coarsen, s.waves, s.spread, s.local) == ("refine", DEFAULT_WAVES, True, DEFAULT_LOCAL)
-    assert (s.threshold_scale, s.sample_share, s.local_budget, s.min_cluster) == (
-        DEFAULT_THRESHOLD_SCALE, DEFAULT_SAMPLE_SHARE, DEFAULT_LOCAL_BUDGET, DEFAULT_MIN_CLUSTER)
-    assert D.resolve_settings(local_budget=0).local_budget is None  # 0: off
-    none = D.resolve_settings(coarsen="none")
-    assert none.waves is None and not none.spread
-    assert D.resolve_settings(coarsen="waves").waves == (1, 3)
-    for bad in (dict(coarsen="x"), dict(threshold_scale=0.5), dict(local_budget=-1),
-                dict(sample_share=0), dict(local=-1), dict(quorum=0), dict(min_cluster=-1),
-                dict(waves=(0,))):
-        with pytest.raises(ValueError, match=next(iter(bad)).split("_")[0]):
-            D.resolve_settings(**bad)
 
 
 def test_clustering_puts_every_point_in_one_cluster_of_its_cell(setup):
@@ -91,20 +73,18 @@ def test_clustering_puts_every_point_in_one_cluster_of_its_cell(setup):
 
 def test_assign_waves_sizes_the_samples_and_sends_small_clusters_first(setup):
     _, _, _, cl = setup
-    s = D.resolve_settings()
-    w = D.assign_waves(cl, s)
+    w = D.assign_waves(cl)
     assert w.wave.shape == cl.cluster.shape and set(np.unique(w.wave)) == {0, 1}
-    assert np.array_equal(w.searched, cl.size >= DEFAULT_MIN_CLUSTER)
+    assert np.array_equal(w.searched, cl.size >= MIN_CLUSTER)
+    assert np.array_equal(w.searched, D.searched_clusters(cl))
     assert w.fallback.any() and w.searched.any()  # both kinds in this fixture
     assert np.array_equal(w.fallback, ~w.searched[cl.cluster])
     assert np.all(w.wave[w.fallback] == 0)
     first = np.bincount(cl.cluster[w.wave == 0], minlength=cl.num_clusters)
-    want = np.clip(np.ceil(DEFAULT_SAMPLE_SHARE * cl.size), 4, DEFAULT_WAVES[0])
+    want = np.clip(np.ceil(SAMPLE_SHARE * cl.size), MIN_SAMPLES, MAX_SAMPLES)
     want = np.where(w.searched, np.minimum(want, cl.size), cl.size)
     assert np.array_equal(first, want)
     assert np.all(w.wave[cl.representative] == 0)  # spread: the representative first
-    # without refinement nothing is sampled: a single wave
-    assert np.all(D.assign_waves(cl, D.resolve_settings(coarsen="none")).wave == 0)
 
 
 def test_representative_cuts_cover_every_light_once(setup, staged):
@@ -128,7 +108,7 @@ def test_wave_starts_are_the_clusters_cuts_then_local_meets(setup, staged):
     for row in s1.cuts.cut:  # local meets: valid cuts
         assert covers_each_light_once(pb.tree, row)
     st = staged["st"]
-    assert min(LOCAL_CHOICES) <= st.local_k_mean <= DEFAULT_LOCAL
+    assert min(LOCAL_CHOICES) <= st.local_k_mean <= LOCAL
     assert np.array_equal(st.start_size[idx1], s1.cuts.size[s1.of[idx1]])
 
 
@@ -138,7 +118,7 @@ def test_search_wave_gives_every_point_a_full_cut(setup, staged):
     for (idx, _), parts in zip(staged["starts"], staged["parts"]):
         ids = np.concatenate([p[0] for p in parts])
         assert np.array_equal(np.sort(ids), idx)  # every point of the wave, once
-        for ids, cut, _ in parts:
+        for ids, cut in parts:
             for i, row in zip(ids[:50], cut[:50]):
                 assert covers_each_light_once(pb.tree, row) and (row >= 0).sum() == st.out["cut_size"][i]
     assert np.all(st.out["cut_size"] > 0) and np.all(st.out["search_steps"] > 0)

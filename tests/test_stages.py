@@ -50,17 +50,18 @@ def test_bench_ablate_measures_variants_side_by_side(tmp_path, scenes_dir):
 
     from jaxcuts.bench.ablate import main, parse_variant
 
-    assert parse_variant("lean:prune=false,local_budget=0,coarsen=waves") == (
-        "lean", dict(prune=False, local_budget=0, coarsen="waves"))
+    assert parse_variant("os:count_over_split=false,grid_res=20,angle_deg=15.5") == (
+        "os", dict(count_over_split=False, grid_res=20, angle_deg=15.5))
     assert parse_variant("default") == ("default", {})
     with pytest.raises(SystemExit, match="key=value"):
-        parse_variant("bad:prune")
+        parse_variant("bad:grid_res")
     out = tmp_path / "ablate.json"
     assert main(["--scenes", os.path.join(scenes_dir, "cornell.toml"), "--width", "48", "--height", "36",
-                 "--repeats", "1", "--pixels", "50", "--variants", "default", "fb0:min_cluster=0",
+                 "--repeats", "1", "--pixels", "50", "--variants", "default", "g8:grid_res=8",
                  "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [r["variant"] for r in rows] == ["lightcuts", "default", "fb0"]
+    assert [r["variant"] for r in rows] == ["lightcuts", "default", "g8"]
     assert rows[0]["a_over_b"] == 1.0 and all(r["time_s"] > 0 and len(r["times"]) == 1 for r in rows)
     assert all(0 <= r["err"] < 0.05 for r in rows)
-    assert rows[2]["options"] == {"min_cluster": 0}
+    assert rows[2]["options"] == {"grid_res": 8}
+    assert rows[2]["clusters"] < rows[1]["clusters"]  # the variant's option reached the render

@@ -1,5 +1,5 @@
 """Ordinary bounds of given nodes at given points, and the over-split counts (docs/design.md §4,
-step 4): the evaluations the pruning, the `"waves"` coarsening and the statistic share."""
+step 4), a statistic."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
     evaluated, as flat lists of one fixed length `tile` (default: the search's large pair chunk),
     by the search's initial-frontier kernel (`jaxcuts._cuts._evaluate_frontier`) with the
     search's own static arguments, so that it reuses the search's compiled kernel (its shadow rays
-    are not read). Used for the over-split test and for the samples' needed cuts.
+    are not read). Used for the over-split counts.
     """
     from .._cuts import PAIR_CALL, _evaluate_frontier, _pack_points, _pad_rows, tree_arrays
     from .._lights import ORIENTED

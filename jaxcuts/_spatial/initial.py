@@ -9,6 +9,11 @@ import numpy as np
 
 from .grid import Clustering, Grid
 
+# the representative's criterion at 1.5 times `error_ratio`: 1 leaves the points brighter than
+# their representative over-split, 2 cut the conference room's over-split from 4.1 to 0.79 nodes
+# but its samples paid 414 steps instead of 360 (320x240, docs/design.md §4)
+THRESHOLD_SCALE = 1.5
+
 
 def cell_corner_bound(pt, nd):
     """The paper's coarsened bound, formula (4): ``M_upper(x_r) * min_{p in GV} G_upper(p) * I_C``.
@@ -67,8 +72,7 @@ class InitialCuts:
     """One cut per cluster, as rows of node ids packed to the left and padded with -1.
 
     - `cut` (k, w) int32; `size` (k,) int32 nodes per cut; `steps` (k,) int32 node evaluations of
-      the representative's coarsened search (plus, with progressive coarsening, the parents
-      evaluated to decide merges).
+      the representative's coarsened search.
     """
 
     cut: np.ndarray
@@ -98,8 +102,7 @@ def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.nd
 
 
 def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
-                 error_ratio: float = 0.02, max_cut: int = 1000, split_fraction: float | None = None,
-                 threshold_scale: float = 1.0, searched: np.ndarray | None = None,
+                 error_ratio: float = 0.02, max_cut: int = 1000, searched: np.ndarray | None = None,
                  progress: bool = False):
     """The initial cut of every cluster, searched at its representative (docs/design.md §4.3).
 
@@ -111,19 +114,19 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
       as visible from the start): ``use_visibility=False``, so the estimate -- and the threshold
       ``error_ratio * Y(estimate)`` -- is unshadowed, and no shadow ray is traced;
     - *formula (4)*: the bound `cell_corner_bound`, `G_upper` minimised over the cell's 8 corners;
-    - (ours) the threshold multiplied by `threshold_scale` (``error_ratio * threshold_scale``): the
+    - (ours) the threshold multiplied by `THRESHOLD_SCALE` (``error_ratio * THRESHOLD_SCALE``): the
       two measures above do not cover points of the cluster *brighter* than the representative,
       whose own threshold is higher (docs/design.md §4 has the measurements).
 
     **Arguments:** the `tree` and its `lights`; `points`: all shading points (`ShadingPoints`);
-    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion;
-    `threshold_scale` (>= 1 makes the cut coarser); `searched` (k,) bool: the clusters whose
-    representative is searched (default: all); the others get the tree's roots as their cut, at
-    no cost (the fallback of small clusters, `SpatialOptions.min_cluster`).
+    `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion; `searched`
+    (k,) bool: the clusters whose representative is searched (default: all); the others get the
+    tree's roots as their cut, at no cost (the fallback of small clusters,
+    `driver.searched_clusters`).
 
     **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
     """
-    from .._cuts import SPLIT_FRACTION, search
+    from .._cuts import search
 
     k = clustering.num_clusters
     sel = np.arange(k) if searched is None else np.flatnonzero(searched)
@@ -136,11 +139,9 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
         reps = points.subset(clustering.representative[sel])
         corners = grid.corners(clustering.cell[sel]).astype(np.float32)
         res = search(tree, lights, reps, materials, _no_visibility,
-                     error_ratio=error_ratio * float(threshold_scale),
+                     error_ratio=error_ratio * THRESHOLD_SCALE,
                      max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
-                     point_extra=corners, return_cut="nodes",
-                     split_fraction=SPLIT_FRACTION if split_fraction is None else split_fraction,
-                     progress=progress)
+                     point_extra=corners, return_cut="nodes", progress=progress)
         rows = _pack_rows(res.cut, res.cut >= 0)
         size[sel] = res.cut_size
         steps[sel] = res.search_steps

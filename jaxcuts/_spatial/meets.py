@@ -3,18 +3,14 @@ and their size per cluster by leave-one-out (docs/design.md §4, step 5). No nod
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .._config import njit
 from .initial import InitialCuts, _pack_rows, _replace_rows
 
 
-def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
-                 quorum: float = 1.0) -> np.ndarray:
-    """The finest cut coarser than (or equal to) every cut of a group: their *meet* (or, with
-    ``quorum < 1``, the cut that splits every node split by at least that share of the group).
+def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
+    """The finest cut coarser than (or equal to) every cut of a group: their *meet*.
 
     A node is *split* by a point when it is a strict ancestor of a node of the point's cut; it is
     split by the group when every point of the group splits it. That set is closed under
@@ -22,32 +18,23 @@ def meet_of_cuts(tree, cuts: np.ndarray, group: np.ndarray, groups: int, *,
     it does not contain -- is a valid cut: the meet. Every node of the meet is in the cut of some
     point of the group or above it, so no point of the group had to split less than the meet
     holds, and each of them refines it exactly where it did refine (docs/design.md §4.5, the
-    progressive update of the initial cut: ``coarsen="refine"``).
-
-    With a `quorum` ``q`` in ``(0, 1]`` a node is split when at least ``ceil(q * m)`` of the
-    group's `m` points split it (``q = 1``: all of them, the meet). The share of points splitting a
-    node only falls down the tree, so the set is again closed under ancestors and its boundary a
-    valid cut. For a later point a node split in advance costs its two children (2 evaluations)
-    where splitting it itself costs 3 (the node, then its children), and a node split in advance
-    that the point did not need costs 2 where 1 would have done, and leaves two over-split nodes;
-    so ``q = 1/2`` minimises the steps and ``q -> 1`` the over-split.
+    progressive update of the initial cut). For a later point a node split in advance costs its
+    two children (2 evaluations) where splitting it itself costs 3 (the node, then its children).
 
     *Algorithm* (top-down, one group at a time in `_meet_rows`, numba): start from the roots,
     where every point of the group splits unless the root is in its cut. The points that split a
     node's parent either hold the node in their cut or split it too (their cut covers the parent's
     lights below it), so ``split(node) = split(parent) - in(node)``, ``in``: the points whose cut
     holds the node (counts marked in a per-node array by the group's cuts, cleared afterwards). A
-    node with ``split >= ceil(q m)`` is replaced by its children; the others are the result. (The
+    node split by all ``m`` is replaced by its children; the others are the result. (The
     previous numpy version sorted every (group, node) key of all the groups' cuts: 4-5 s of a
     15 s temple spatial render at 320x240; this loop takes a tenth of that.)
 
     **Arguments:** `cuts` `(m, w)` node ids padded with -1 (valid cuts, one per point, no node twice
-    in a row); `group` `(m,)` int in ``[0, groups)``; `quorum`. **Returns:** `(groups, w')` int32
-    rows packed to the left (-1 padded); a group without points gets the roots.
+    in a row); `group` `(m,)` int in ``[0, groups)``. **Returns:** `(groups, w')` int32 rows
+    packed to the left (-1 padded); a group without points gets the roots.
     """
-    if not 0.0 < float(quorum) <= 1.0:
-        raise ValueError(f"quorum: must be in (0, 1], got {quorum!r}")
-    return _meets(tree, np.asarray(cuts), _group_rows(group, groups), quorum)
+    return _meets(tree, np.asarray(cuts), _group_rows(group, groups))
 
 
 def _group_rows(group, groups: int) -> np.ndarray:
@@ -69,15 +56,14 @@ def _walk_arrays(tree):
             np.asarray(tree.roots, np.int32), int(tree.num_nodes))
 
 
-def _meets(tree, cuts: np.ndarray, members: np.ndarray, quorum: float,
-           packed: bool = False) -> np.ndarray:
+def _meets(tree, cuts: np.ndarray, members: np.ndarray, packed: bool = False) -> np.ndarray:
     """`meet_of_cuts` of the groups given as rows of `members` ``(groups, k)`` (row indices of
     `cuts`, -1: none), by `_meet_rows`; rows sorted by node id, packed, -1 padded. `packed`: the
     rows of `cuts` hold their nodes first, then only -1 (each row is read up to its first -1, not
     over the width of the widest cut: a third of the conference room's later-wave set-up)."""
     cuts = np.ascontiguousarray(cuts, np.int32)
     members = np.ascontiguousarray(members, np.int64)
-    out, size, bad = _meet_rows(*_walk_arrays(tree), cuts, members, float(quorum), bool(packed))
+    out, size, bad = _meet_rows(*_walk_arrays(tree), cuts, members, bool(packed))
     if bad:
         raise ValueError("meet_of_cuts: a leaf is in no cut of its group (invalid cuts)")
     return out[:, :max(int(size.max()) if len(size) else 0, 1)]
@@ -118,7 +104,7 @@ def _push_roots(stack_node, stack_split, roots, m):
     return top
 
 
-def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
+def _meet_rows(left, right, roots, num_nodes, cuts, members, packed):
     """The loop of `meet_of_cuts` (its *Algorithm*, `_meet_loop`), one group at a time.
     **Returns:** ``(out (groups, w) int32 sorted rows, size (groups,), bad)``; `bad`: a leaf was
     split (the cuts are not valid). The loop's arrays are allocated here, by numpy, as in
@@ -127,26 +113,25 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, quorum, packed):
     out = np.full((groups, max(cuts.shape[1], len(roots))), -1, np.int32)
     size = np.zeros(groups, np.int64)
     stack = num_nodes + len(roots)
-    bad = _meet_loop(left, right, roots, cuts, members, quorum, packed, np.zeros(num_nodes, np.int32),
+    bad = _meet_loop(left, right, roots, cuts, members, packed, np.zeros(num_nodes, np.int32),
                      out, size, np.empty(stack, np.int32), np.empty(stack, np.int64))
     return out, size, bad
 
 
 @njit
-def _meet_loop(left, right, roots, cuts, members, quorum, packed, mark, out, size, stack_node,
-               stack_split):
+def _meet_loop(left, right, roots, cuts, members, packed, mark, out, size, stack_node, stack_split):
     """`_meet_rows`' loop: the group's cuts mark their nodes in `mark` (``in``: how many of them
     hold each node; zeroed), then a depth-first walk from the roots carries ``split =
-    split(parent) - in(node)`` and stops at the nodes split by fewer than ``ceil(quorum * m)`` of
-    the group's `m` points; the marks are cleared again. Work per group: its cuts' nodes plus the
-    meet and its ancestors (no sort of the whole set of keys). The meet of a group has at most as
+    split(parent) - in(node)`` and stops at the nodes split by fewer than all ``m`` of the
+    group's points (at least one); the marks are cleared again. Work per group: its cuts' nodes
+    plus the meet and its ancestors (no sort of the whole set of keys). The meet of a group has at most as
     many nodes as its smallest cut, so rows of `cuts`'s width hold it. Writes the meets into
     `out` (-1 filled) and their sizes into `size`; **returns** `bad`."""
     groups = members.shape[0]
     bad = False
     for g in range(groups):
         m = _mark_group(mark, cuts, members, g, True, packed)
-        need = max(1, int(math.ceil(quorum * m - 1e-9)))
+        need = max(1, m)
         top = _push_roots(stack_node, stack_split, roots, m)
         n_out = 0
         while top > 0:
@@ -173,15 +158,15 @@ def _meet_loop(left, right, roots, cuts, members, quorum, packed, mark, out, siz
     return bad
 
 
-def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum: float = 1.0):
-    """`coarsen="refine"`: the cut of every cluster with points in the wave (points `idx`, final
-    cuts `final_cut`) becomes the meet of those points' final cuts (`meet_of_cuts`); no node is
-    evaluated for it. Returns the new `InitialCuts` and the number of clusters changed."""
+def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut):
+    """The cut of every cluster with points in the wave (points `idx`, final cuts `final_cut`)
+    becomes the meet of those points' final cuts (`meet_of_cuts`); no node is evaluated for it.
+    Returns the new `InitialCuts` and the number of clusters changed."""
     cid = cluster[idx]
     uc, grp = np.unique(cid, return_inverse=True)
     if len(uc) == 0:
         return cuts, 0
-    rows = meet_of_cuts(tree, final_cut, grp, len(uc), quorum=quorum)
+    rows = meet_of_cuts(tree, final_cut, grp, len(uc))
     cut = _replace_rows(cuts.cut, uc, rows)
     size = cuts.size.copy()
     new_size = (rows >= 0).sum(1).astype(np.int32)
@@ -190,18 +175,16 @@ def _refine_after_wave(tree, cuts: InitialCuts, cluster, idx, final_cut, quorum:
     return InitialCuts(_pack_rows(cut, cut >= 0), size, cuts.steps.copy()), changed
 
 
-def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, quorum: float = 1.0,
-                 budget: float | None = None):
-    """Per later point, the meet of the final cuts of the `k` samples of its cluster nearest to it
-    in space (``coarsen="refine"`` with ``local=k``).
+def _local_meets(tree, position, cluster, later, samples, sample_cut):
+    """Per later point, the meet of the final cuts of the samples of its cluster nearest to it in
+    space, as many as its cluster chose (`_local_sizes`: at most `LOCAL`, by `LOCAL_BUDGET`).
 
     **Arguments:** `position` (n, 3) of all points; `cluster` (n,) their clusters; `later` (m,)
     the points to start; `samples` (s,) the points already searched, `sample_cut` (s, w) their
     final cuts (packed rows). **Returns:** ``(rows, group, k)``: the distinct meets `(g, w')`
     (packed, -1 padded), the row of each later point `(m,)` and the number of samples its meet
     was asked for `(m,)`. Points with the same nearest samples share a row; a cluster with fewer
-    samples than asked uses all of them. No node is evaluated. With a `budget` every cluster asks
-    for its own number, at most `k` (`_local_sizes`).
+    samples than asked uses all of them. No node is evaluated.
     """
     pos = np.asarray(position, np.float64)
     uc, scl = np.unique(np.asarray(cluster, np.int64)[samples], return_inverse=True)
@@ -211,13 +194,11 @@ def _local_meets(tree, position, cluster, later, samples, sample_cut, k: int, qu
     if np.any(uc[np.minimum(row, len(uc) - 1)] != lc):
         raise ValueError("_local_meets: a later point's cluster has no sample")
     cand = table[row]  # (m, width) sample slots
-    kc = np.full(len(uc), int(k), np.int64)  # k of every cluster with samples
-    if budget is not None:
-        kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, int(k), float(budget))
+    kc = _local_sizes(tree, pos[samples], scl, table, sample_cut, LOCAL, LOCAL_BUDGET)
     kk = max(min(int(kc.max()) if len(kc) else 1, table.shape[1]), 1)
     near = _nearest_slots(pos[later], pos[samples], cand, kk, kc[row])
     uniq, group = _unique_rows(near)
-    rows = _meets(tree, sample_cut, uniq, quorum, packed=True)
+    rows = _meets(tree, sample_cut, uniq, packed=True)
     return rows, group, kc[row]
 
 
@@ -292,11 +273,17 @@ def _nearest_loop(pos, sample_pos, cand, kk, kr, out, d2, taken):
 
 LOCAL_CHOICES = (3, 4, 5, 6, 8, 12, 16)
 
-BUDGET_MIN_SAMPLES = 4  # first-wave floor with a `local_budget` (the conference room's meets)
+# at most 8 samples a meet: the hall's later points need meets of 8 to stay under 2.5 over-split
+# nodes (meets of 6: 2.67; docs/design.md §4, docs/experiments.md)
+LOCAL = 8
+# each cluster's meets take the fewest samples whose leave-one-out over-split averages at most 1.5
+# nodes: no fixed number serves both the conference room (4) and the hall (8); a budget of 2.5
+# already left the hall 2.66 (docs/experiments.md)
+LOCAL_BUDGET = 1.5
 
 
 def _local_sizes(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: float) -> np.ndarray:
-    """The local meets' size per cluster (``local_budget``), chosen from the samples themselves by
+    """The local meets' size per cluster (`LOCAL_BUDGET`), chosen from the samples themselves by
     leave-one-out: for each sample, the meet of the ``k`` samples of its cluster nearest to it
     (itself left out) is the cut a later point there would start from, and the nodes of that meet
     strictly below a node of the sample's own (needed) cut are the nodes it would have over-split
@@ -350,7 +337,7 @@ def _loo_means(tree, sample_pos, scl, table, sample_cut, k_max: int, budget: flo
 
 def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     """Per row ``g`` of `members` ``(s, k)`` (rows of `cuts`, -1: none): the meet of those cuts
-    (as `_meet_rows` with quorum 1) and how many of its nodes lie strictly below a node of
+    (as `_meet_rows`) and how many of its nodes lie strictly below a node of
     ``cuts[g]`` (the cut of the sample left out), found on the meet's own top-down walk: a node
     is strictly below that cut when the walk passed through one of its nodes. The rows of `cuts`
     are packed (nodes first, then -1). **Returns:** `(s,)` int64 (0 for an empty row).

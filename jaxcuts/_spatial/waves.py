@@ -43,15 +43,6 @@ def _spread_rank(rank, size, cluster, k) -> np.ndarray:
     return out
 
 
-def _parse_waves(waves) -> tuple[int, ...]:
-    if isinstance(waves, str):
-        waves = [int(w) for w in waves.replace(",", " ").split()]
-    waves = tuple(int(w) for w in waves)
-    if any(w < 1 for w in waves):
-        raise ValueError(f"waves: sizes must be positive, got {waves}")
-    return waves
-
-
 def _width_groups(size: np.ndarray, max_cut: int) -> list[tuple[int, np.ndarray]]:
     """The frontier groups of one wave: ``(width, positions)`` per group, from the start cuts'
     sizes, the narrowest first.
@@ -76,10 +67,11 @@ def _width_groups(size: np.ndarray, max_cut: int) -> list[tuple[int, np.ndarray]
 
 
 def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts: InitialCuts,
-                      cluster, *, error_ratio, max_cut, split_fraction, over_split: bool,
-                      return_cut: bool | str, progress: bool, acc: dict):
+                      cluster, *, error_ratio, max_cut, over_split: bool, keep_cuts: bool,
+                      progress: bool, acc: dict):
     """Per-point searches of the points `idx`, each from its cluster's cut (docs/design.md §4.4).
-    `over_split`: count both over-splits (`over_split_counts`).
+    `over_split`: count both over-splits (`over_split_counts`); `keep_cuts`: return the final
+    cuts, as ``(point ids, cuts)`` per call.
 
     Points are grouped by the width of their frontier (powers of two, `_width_groups`) so that
     the frontiers are not padded to the widest cut of the image, and the groups share one `search`
@@ -116,8 +108,8 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
             starts.append(rows)
         pts = points.subset(idx[sel])
         res = search(tree, lights, pts, materials, visibility_fn, error_ratio=error_ratio,
-                     max_cut=max_cut, initial_frontier=starts, split_fraction=split_fraction,
-                     return_cut=return_cut or ("nodes" if over_split else False),
+                     max_cut=max_cut, initial_frontier=starts,
+                     return_cut="nodes" if keep_cuts or over_split else False,
                      progress=progress, threads=1)
         for k in ("radiance", "cut_size", "search_steps", "shadow_rays", "error_bound"):
             out[k][sel] = getattr(res, k)
@@ -134,7 +126,7 @@ def _search_from_cuts(tree, lights, points, materials, visibility_fn, idx, cuts:
                 out["over_split_all"][g] = every
                 a = b
             t_over = time.perf_counter() - t0
-        part = (idx[sel], res.cut, res.cut_bound) if return_cut else None
+        part = (idx[sel], res.cut) if keep_cuts else None
         return res.stats, t_over, part
 
     t0 = time.perf_counter()
