@@ -1,15 +1,17 @@
-"""`jaxcuts bench ablate`: the spatial method's options against Lightcuts, in wall time.
+"""`jaxcuts bench ablate`: variants of the spatial method against Lightcuts, in wall time.
 
-Every mechanism of the spatial search must pay for itself in seconds. For each scene, Lightcuts and
-each variant of the spatial method (a named set of options on top of the defaults) are rendered in
-one process on the same scene object: one warm-up render each (compilation), then `--repeats`
-rounds in which every configuration renders once, in turn, so that a change of machine load hits
-all of them. Times are medians of the rounds (``time_total_s``); ``a/b`` is Lightcuts' median over
-the variant's. Accuracy (``--pixels`` > 0): mean and p95 relative luminance error against the exact
-sum on the same sampled hit pixels for every configuration.
+For each scene, Lightcuts (at its defaults) and each variant of the spatial method (a named set of
+its options on top of the defaults: `grid_res`, `angle_deg`, or a common option such as
+`error_ratio`, which then differs from Lightcuts') are rendered in one process on the same scene
+object: one warm-up render each (compilation), then `--repeats` rounds in which every
+configuration renders once, in turn, so that a change of machine load hits all of them. Times are
+medians of the rounds (``time_total_s``); ``a/b`` is Lightcuts' median over the variant's.
+Accuracy (``--pixels`` > 0): mean and p95 relative luminance error against the exact sum on the
+same sampled hit pixels for every configuration. (The search's own mechanisms were measured this
+way while they were options, and fixed where they paid: docs/experiments.md.)
 
 Variants are given as ``NAME:key=value,key=value`` (``default`` alone: the defaults), e.g.
-``--variants default noprune:prune=false fixed8:local_budget=0``. A variant with
+``--variants default g20:grid_res=20 a20:angle_deg=20``. A variant with
 ``count_over_split=true`` also reports its over-split (nodes a point, the statistic
 ``over_split_mean``); that count runs inside its timed render, so compare such variants' times
 only with each other.

@@ -64,26 +64,22 @@ def _paper_rows():
     return [dict(scene=name, **dict(zip(keys, vals))) for name, vals in PAPER.items()]
 
 
-def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0, coarsen=None,
-                  waves=None, log=print) -> dict:
+def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0, log=print) -> dict:
     """One row of the table for `scene` (its camera resolution is used)."""
     import jaxcuts as jc
 
-    extra = {} if coarsen is None else dict(coarsen=coarsen)
-    if waves is not None:
-        extra["waves"] = waves
     t0 = time.perf_counter()
     lc_warm = jc.render(scene, "lightcuts", seed=seed)
     log(f"  {scene.name}: lightcuts warm-up {time.perf_counter() - t0:.1f} s")
     t0 = time.perf_counter()
-    sp_warm = jc.render(scene, "spatial", seed=seed, count_over_split=True, **extra)
+    sp_warm = jc.render(scene, "spatial", seed=seed, count_over_split=True)
     log(f"  {scene.name}: spatial warm-up {time.perf_counter() - t0:.1f} s")
     lc_t, sp_t = [], []
     lc = sp = None
     for r in range(repeats):  # interleaved, so that a change of machine load hits both
         lc = jc.render(scene, "lightcuts", seed=seed)
         lc_t.append(lc.stats["time_total_s"])
-        sp = jc.render(scene, "spatial", seed=seed, count_over_split=False, **extra)
+        sp = jc.render(scene, "spatial", seed=seed, count_over_split=False)
         sp_t.append(sp.stats["time_total_s"])
         log(f"  {scene.name}: repeat {r + 1}/{repeats}: lightcuts {lc_t[-1]:.2f} s, spatial {sp_t[-1]:.2f} s")
     lc = lc or lc_warm
@@ -120,12 +116,9 @@ def measure_scene(scene, *, repeats: int = 3, pixels: int = 1000, seed: int = 0,
 def main(argv=None) -> int:
     p = parser("table2", __doc__.splitlines()[0])
     add_render_args(p, quick_pixels=300, repeats=3)
-    p.add_argument("--coarsen", choices=("refine", "waves", "none"),
-                   help="spatial: update of the initial cuts (default: the method's, refine)")
-    p.add_argument("--waves", help="spatial: wave sizes, e.g. '16' or '1,3' (default: the method's)")
     args = apply_quick(p.parse_args(argv))
     rows = [measure_scene(scene, repeats=args.repeats, pixels=args.pixels, seed=args.seed,
-                          coarsen=args.coarsen, waves=args.waves, log=lambda m: print(m, flush=True))
+                          log=lambda m: print(m, flush=True))
             for scene in loaded_scenes(args)]
     print()
     print(markdown_table(rows, COLUMNS))
