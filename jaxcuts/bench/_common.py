@@ -16,14 +16,15 @@ PAPER_SCENES = ("temple", "conference", "hall")
 
 
 def scene_path(name: str) -> Path:
-    """A shipped scene by name (``temple``) or a path to any scene file."""
+    """A shipped scene by name (``temple``, ``cbox.xml``) or a path to any scene file (TOML or
+    Mitsuba 3 XML)."""
     p = Path(name)
-    if p.suffix == ".toml" and p.exists():
+    if p.suffix in (".toml", ".xml") and p.exists():
         return p
     for d in SCENES_DIRS:
-        cand = d / f"{name}.toml"
-        if cand.exists():
-            return cand
+        for cand in (d / f"{name}.toml", d / name):
+            if cand.suffix in (".toml", ".xml") and cand.exists():
+                return cand
     raise SystemExit(f"jaxcuts bench: no scene {name!r} (looked in {', '.join(map(str, SCENES_DIRS))}; "
                      f"run from the repository root or pass a path)")
 
