@@ -44,7 +44,7 @@ def test_spatial_is_bit_for_bit_the_same_on_one_or_two_threads(cornell, monkeypa
     assert one.stats["fallback_points"] == two.stats["fallback_points"] > 0
 
 
-def test_bench_ablate_measures_variants_side_by_side(tmp_path, scenes_dir):
+def test_bench_ablate_measures_variants_side_by_side(tmp_path, scenes_dir, capsys):
     import json
     import os
 
@@ -58,10 +58,15 @@ def test_bench_ablate_measures_variants_side_by_side(tmp_path, scenes_dir):
     out = tmp_path / "ablate.json"
     assert main(["--scenes", os.path.join(scenes_dir, "cornell.toml"), "--width", "48", "--height", "36",
                  "--repeats", "1", "--pixels", "50", "--variants", "default", "g8:grid_res=8",
-                 "--out", str(out)]) == 0
+                 "--stages", "--out", str(out)]) == 0
+    table = capsys.readouterr().out.split("| scene | size | variant | search s |")[-1]
+    assert len([line for line in table.splitlines() if line.startswith("| cornell |")]) == 3  # --stages
     rows = json.loads(out.read_text())["rows"]
     assert [r["variant"] for r in rows] == ["lightcuts", "default", "g8"]
     assert rows[0]["a_over_b"] == 1.0 and all(r["time_s"] > 0 and len(r["times"]) == 1 for r in rows)
     assert all(0 <= r["err"] < 0.05 for r in rows)
     assert rows[2]["options"] == {"grid_res": 8}
     assert rows[2]["clusters"] < rows[1]["clusters"]  # the variant's option reached the render
+    for r in rows:  # the stage medians add up to no more than the render's total
+        st = r["stages"]
+        assert 0 < st["time_search_s"] and st["time_search_s"] + st["time_visibility_s"] <= st["time_total_s"]

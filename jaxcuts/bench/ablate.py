@@ -14,7 +14,9 @@ Variants are given as ``NAME:key=value,key=value`` (``default`` alone: the defau
 ``--variants default g20:grid_res=20 a20:angle_deg=20``. A variant with
 ``count_over_split=true`` also reports its over-split (nodes a point, the statistic
 ``over_split_mean``); that count runs inside its timed render, so compare such variants' times
-only with each other.
+only with each other. ``--stages`` also prints every configuration's stage times (the medians
+of the rounds: search, visibility, shading, overhead, coarsen, initial cuts, grid, clustering,
+camera, image, total), the spatial method's fixed costs beside Lightcuts' search.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, 
 
     configs = [("lightcuts", "lightcuts", {})] + [(n, "spatial", o) for n, o in variants]
     times: dict[str, list[float]] = {n: [] for n, _, _ in configs}
+    stage_runs: dict[str, list[dict]] = {n: [] for n, _, _ in configs}
     last = {}
     for n, m, o in configs:  # warm-up: compile
         t0 = time.perf_counter()
@@ -63,6 +66,7 @@ def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, 
         for n, m, o in configs:
             last[n] = jc.render(scene, m, seed=seed, **o)
             times[n].append(last[n].stats["time_total_s"])
+            stage_runs[n].append({k: v for k, v in last[n].stats.items() if k.startswith("time_")})
         log(f"  {scene.name}: round {r + 1}/{repeats}: "
             + ", ".join(f"{n} {times[n][-1]:.2f}" for n, _, _ in configs))
     exact = px = None
@@ -78,12 +82,36 @@ def measure_scene(scene, variants: list[tuple[str, dict]], *, repeats: int = 3, 
                    variant=n, options=o, time_s=t, times=times[n], a_over_b=a / t,
                    steps=res.stats["search_steps_mean"], cut=res.stats["cut_size_mean"],
                    clusters=res.stats.get("clusters"), over_split=res.stats.get("over_split_mean"),
-                   stages={k: v for k, v in res.stats.items() if k.startswith("time_")})
+                   stages=_median_stages(stage_runs[n]) if repeats else
+                   {k: v for k, v in res.stats.items() if k.startswith("time_")})
         if exact is not None:
             e = error_stats(res.image.reshape(-1, 3)[px], exact)
             row.update(err=e.get("err_mean"), p95=e.get("err_p95"))
         rows.append(row)
     return rows
+
+
+def _median_stages(runs: list[dict]) -> dict:
+    """Each ``time_*`` statistic's median over the rounds (a stage a round lacks counts 0)."""
+    keys = sorted({k for r in runs for k in r})
+    return {k: statistics.median(r.get(k, 0.0) for r in runs) for k in keys}
+
+
+# the stages of a render (docs/design.md §3-4), seconds: `--stages` prints them beside Lightcuts'
+STAGES = [("time_search_s", "search"), ("time_visibility_s", "visibility"), ("time_shading_s", "shading"),
+          ("time_overhead_s", "overhead"), ("time_coarsen_s", "coarsen"), ("time_initial_cuts_s", "initial cuts"),
+          ("time_grid_s", "grid"), ("time_clustering_s", "clustering"), ("time_camera_s", "camera"),
+          ("time_image_s", "image"), ("time_total_s", "total")]
+
+
+def stage_rows(rows: list[dict]) -> list[dict]:
+    """One row per configuration with its median stage times (`STAGES`)."""
+    return [dict(scene=r["scene"], resolution=r["resolution"], variant=r["variant"],
+                 **{name: r["stages"].get(key) for key, name in STAGES}) for r in rows]
+
+
+STAGE_COLUMNS = [("scene", "scene", ""), ("resolution", "size", ""), ("variant", "variant", "")] + [
+    (name, f"{name} s", ".3f") for _, name in STAGES]
 
 
 COLUMNS = [("scene", "scene", ""), ("resolution", "size", ""), ("variant", "variant", ""),
@@ -98,6 +126,8 @@ def main(argv=None) -> int:
     p.set_defaults(pixels=0)
     p.add_argument("--variants", nargs="+", default=["default"],
                    help="spatial variants NAME[:key=value,...] (default: the defaults)")
+    p.add_argument("--stages", action="store_true",
+                   help="also print each configuration's stage times (medians of the rounds)")
     args = apply_quick(p.parse_args(argv))
     variants = [parse_variant(v) for v in args.variants]
     rows = []
@@ -107,6 +137,9 @@ def main(argv=None) -> int:
         print(markdown_table([r for r in rows if r["scene"] == scene.name], COLUMNS), flush=True)
     print()
     print(markdown_table(rows, COLUMNS))
+    if args.stages:
+        print()
+        print(markdown_table(stage_rows(rows), STAGE_COLUMNS))
     write_results(args.out, dict(benchmark="ablate", width=args.width, height=args.height,
                                  repeats=args.repeats, variants=args.variants, rows=rows))
     return 0
