@@ -276,8 +276,9 @@ class _LocalPool:
         self.dir = tempfile.mkdtemp(prefix="jaxcuts-parts-")
         self.files: dict = {}
         ctx = multiprocessing.get_context("spawn")
+        self.env = _worker_env()
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                           initargs=(_worker_env(), os.getpid()))
+                                           initargs=(self.env, os.getpid()))
 
     def source(self, scene) -> tuple[str, str]:
         token = _scene_token(scene)
@@ -290,9 +291,10 @@ class _LocalPool:
         return token, path
 
     def submit(self, *args):
-        from ._batch.engines import _sigint_ignored
+        from ._batch.engines import _sigint_ignored, _spawn_env
 
-        with _sigint_ignored(), _main_not_rerun():  # the pool spawns its workers inside submit()
+        # the pool spawns its workers inside submit(), with their environment from the start
+        with _sigint_ignored(), _spawn_env(self.env), _main_not_rerun():
             return self.pool.submit(worker_task, *args)
 
     def close(self):
