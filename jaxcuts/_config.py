@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 from pathlib import Path
@@ -108,6 +109,33 @@ def njit(fn=None, *, inline: bool = False):
     if not os.environ.get("NUMBA_CACHE_DIR"):
         numba.config.CACHE_DIR = str(cache_dir() / "numba")
     return numba.njit(cache=True, nogil=True, inline="always" if inline else "never")(fn)
+
+
+_HOST_THREADS: list = []  # a render's explicit thread count (`host_threads`), innermost last
+
+
+@contextlib.contextmanager
+def render_threads(n: int | None):
+    """Inside it, `host_threads` is `n` (None: no change): `jaxcuts.render` with ``workers=1``
+    keeps its host-side loops on one thread, as its tracer."""
+    if n is None:
+        yield
+        return
+    _HOST_THREADS.append(int(n))
+    try:
+        yield
+    finally:
+        _HOST_THREADS.pop()
+
+
+def host_threads() -> int:
+    """Threads for the host-side loops that split over rows (the spatial meets,
+    `jaxcuts._spatial.meets`): a render's ``workers`` when given, else ``$JAXCUTS_THREADS``
+    (a worker process: 1), else every usable core."""
+    if _HOST_THREADS:
+        return _HOST_THREADS[-1]
+    env = os.environ.get("JAXCUTS_THREADS")
+    return max(1, int(env)) if env else usable_cores()
 
 
 def usable_cores() -> int:

@@ -305,14 +305,17 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     t_embree = time.perf_counter() - t0
     tracer.reset_stats()
     threads = tracer.set_threads(workers) if explicit_workers else None  # workers=1: one core
+    from ._config import render_threads
+
     try:
         gb, pts, hit, t_camera, (ray_origin, ray_t) = gbuffer(scene, spp=spp, seed=seed, rays=True)
         subset, points = _shaded_points(pts, hit, pixels, h, w)
         camera_rays = tracer.rays_traced
         tracer.reset_stats()
-        out, parallel_stats = _parallel.run_method(  # the parts (docs/design.md §8)
-            fn, method, scene, tracer, points, options, workers=workers, scheduler=scheduler,
-            part_points=part_points, progress=progress)
+        with render_threads(workers if explicit_workers else None):
+            out, parallel_stats = _parallel.run_method(  # the parts (docs/design.md §8)
+                fn, method, scene, tracer, points, options, workers=workers, scheduler=scheduler,
+                part_points=part_points, progress=progress)
     finally:
         if threads is not None:
             tracer.set_threads(threads)

@@ -556,3 +556,35 @@ def test_over_split_counts_equal_a_plain_count(small_run):
     np.testing.assert_array_equal(
         count_over_split(tree, scene.lights, pts, scene.material_table, cut, res.radiance, 0.02),
         every)
+
+
+def test_meets_split_over_threads_are_the_one_thread_ones(small_run, monkeypatch):
+    """The meets' loops split their rows over threads (`_in_threads`): every value is the one a
+    single thread computes, whatever the number of threads and the split."""
+    from jaxcuts._config import render_threads
+    from jaxcuts._spatial import _loo_over_split, _meet_rows, _nearest_slots, meets
+
+    scene, pts, tree, vis, res = small_run
+    walk = (np.asarray(tree.left, np.int32), np.asarray(tree.right, np.int32),
+            np.asarray(tree.roots, np.int32), int(tree.num_nodes))
+    rng = np.random.default_rng(5)
+    cuts = np.ascontiguousarray(res.cut, np.int32)
+    members = rng.integers(-1, len(cuts), (257, 5))
+    pos = pts.position.astype(np.float64)
+    cand = rng.integers(-1, len(pos), (301, 9))
+
+    def run():
+        return (_meet_rows(*walk, cuts, members, True), _loo_over_split(*walk, cuts, members),
+                _nearest_slots(pos[:301], pos, cand, 4, rng_k))
+
+    rng_k = rng.integers(1, 5, 301)
+    with render_threads(1):
+        one = run()
+    monkeypatch.setattr(meets, "MIN_THREAD_ROWS", 7)  # many uneven shares
+    for threads in (2, 3, 8):
+        with render_threads(threads):
+            got = run()
+        for a, b in zip(one[0], got[0]):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(one[1], got[1])
+        np.testing.assert_array_equal(one[2], got[2])

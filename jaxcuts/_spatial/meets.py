@@ -104,6 +104,26 @@ def _push_roots(stack_node, stack_split, roots, m):
     return top
 
 
+MIN_THREAD_ROWS = 2048  # rows a thread takes at least in `_in_threads` (fewer: one thread)
+
+
+def _in_threads(rows: int, run) -> list:
+    """``run(a, b)`` over the row ranges ``[a, b)`` of `rows`, split evenly over
+    `jaxcuts._config.host_threads` threads (at least `MIN_THREAD_ROWS` rows each): the meets'
+    loops release the GIL (`jaxcuts._config.njit`) and each group's result depends on its own
+    rows only, so the split changes no value. **Returns:** the results, in row order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .._config import host_threads
+
+    t = min(host_threads(), rows // MIN_THREAD_ROWS)
+    if t <= 1:
+        return [run(0, rows)]
+    bounds = np.linspace(0, rows, t + 1).astype(np.int64)
+    with ThreadPoolExecutor(t) as ex:
+        return list(ex.map(lambda i: run(int(bounds[i]), int(bounds[i + 1])), range(t)))
+
+
 def _meet_rows(left, right, roots, num_nodes, cuts, members, packed):
     """The loop of `meet_of_cuts` (its *Algorithm*, `_meet_loop`), one group at a time.
     **Returns:** ``(out (groups, w) int32 sorted rows, size (groups,), bad)``; `bad`: a leaf was
@@ -113,8 +133,12 @@ def _meet_rows(left, right, roots, num_nodes, cuts, members, packed):
     out = np.full((groups, max(cuts.shape[1], len(roots))), -1, np.int32)
     size = np.zeros(groups, np.int64)
     stack = num_nodes + len(roots)
-    bad = _meet_loop(left, right, roots, cuts, members, packed, np.zeros(num_nodes, np.int32),
-                     out, size, np.empty(stack, np.int32), np.empty(stack, np.int64))
+
+    def run(a, b):  # groups a..b with a workspace of their own (`_in_threads`)
+        return _meet_loop(left, right, roots, cuts, members[a:b], packed, np.zeros(num_nodes, np.int32),
+                          out[a:b], size[a:b], np.empty(stack, np.int32), np.empty(stack, np.int64))
+
+    bad = any(_in_threads(groups, run))
     return out, size, bad
 
 
@@ -241,8 +265,13 @@ def _nearest_slots(pos, sample_pos, cand, kk, kr):
     (`_meet_rows`)."""
     width = cand.shape[1]
     out = np.full((cand.shape[0], kk), -1, np.int64)
-    _nearest_loop(pos, sample_pos, cand, kk, kr, out, np.empty(width, np.float64),
-                  np.zeros(width, np.bool_))
+    pos, cand, kr = np.ascontiguousarray(pos), np.ascontiguousarray(cand), np.ascontiguousarray(kr)
+
+    def run(a, b):  # rows a..b with a workspace of their own (`_in_threads`)
+        _nearest_loop(pos[a:b], sample_pos, cand[a:b], kk, kr[a:b], out[a:b], np.empty(width, np.float64),
+                      np.zeros(width, np.bool_))
+
+    _in_threads(len(out), run)
     return out
 
 
@@ -344,17 +373,22 @@ def _loo_over_split(left, right, roots, num_nodes, cuts, members):
     `_loo_loop`, its arrays allocated here (`_meet_rows`)."""
     res = np.zeros(members.shape[0], np.int64)
     stack = num_nodes + len(roots)
-    _loo_loop(left, right, roots, cuts, members, np.zeros(num_nodes, np.int32),
-              np.full(num_nodes, -1, np.int64), np.empty(stack, np.int32),
-              np.empty(stack, np.int64), np.empty(stack, np.bool_), res)
+
+    def run(a, b):  # rows a..b (and their left-out cuts, rows a..b of `cuts`) on their own workspace
+        _loo_loop(left, right, roots, cuts, members[a:b], np.zeros(num_nodes, np.int32),
+                  np.full(num_nodes, -1, np.int64), np.empty(stack, np.int32),
+                  np.empty(stack, np.int64), np.empty(stack, np.bool_), res[a:b], a)
+
+    _in_threads(len(res), run)
     return res
 
 
 @njit
 def _loo_loop(left, right, roots, cuts, members, mark, own, stack_node, stack_split, stack_below,
-              res):
+              res, g0):
     """`_loo_over_split`'s loop, into `res` (zeroed); `mark` zeroed and `own` (the row of the
-    left-out cut holding each node) -1 filled on entry."""
+    left-out cut holding each node) -1 filled on entry; row ``g`` of `members` leaves out the cut
+    ``cuts[g0 + g]`` (`g0`: the first row of a thread's share)."""
     groups = members.shape[0]
     w = cuts.shape[1]
     for g in range(groups):
@@ -362,7 +396,7 @@ def _loo_loop(left, right, roots, cuts, members, mark, own, stack_node, stack_sp
         if m == 0:
             continue
         for c in range(w):
-            nd = cuts[g, c]
+            nd = cuts[g0 + g, c]
             if nd < 0:
                 break
             own[nd] = g
