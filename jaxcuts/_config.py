@@ -111,6 +111,25 @@ def njit(fn=None, *, inline: bool = False):
     return numba.njit(cache=True, nogil=True, inline="always" if inline else "never")(fn)
 
 
+@contextlib.contextmanager
+def environ(changes: dict):
+    """`os.environ` with `changes` (a value of None: the variable unset) inside, restored after."""
+    old = {k: os.environ.get(k) for k in changes}
+    for k, v in changes.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 _HOST_THREADS: list = []  # a render's explicit thread count (`host_threads`), innermost last
 
 

@@ -122,25 +122,17 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, old)
 
 
-@contextlib.contextmanager
 def _spawn_env(env: dict):
-    """`env` in this process's environment while worker processes are created, restored after:
+    """`env` in this process's environment while worker processes are created (`_config.environ`):
     a ``spawn`` child starts with the parent's environment, and XLA reads ``XLA_FLAGS`` when
     jaxlib loads, which the child's unpickling of its initialiser (a `jaxcuts` function) already
     did, so `_worker_init`'s own update came too late for the flags: two render workers each ran
     a multi-threaded XLA on the two cores, their search kernels 40 % slower than one
     single-threaded process's (study, 320x240). Not thread-safe against another thread changing
     the same variables meanwhile."""
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    from .._config import environ
+
+    return environ(env)
 
 
 class _Crash(Exception):

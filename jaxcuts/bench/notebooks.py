@@ -12,7 +12,6 @@ saving them.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -35,19 +34,13 @@ def run_notebook(path: Path, *, scale: float, timeout: int = 900, save: bool = T
     from nbclient import NotebookClient
 
     nb = nbformat.read(path, as_version=4)
-    old = {k: os.environ.get(k) for k in ("JAXCUTS_NOTEBOOK_SCALE", "MPLBACKEND")}
-    os.environ["JAXCUTS_NOTEBOOK_SCALE"] = str(scale)
-    os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend, so figures become outputs
+    from .._config import environ
+
     t0 = time.perf_counter()
-    try:
+    # MPLBACKEND unset: the kernel's inline backend, so figures become outputs
+    with environ({"JAXCUTS_NOTEBOOK_SCALE": str(scale), "MPLBACKEND": None}):
         NotebookClient(nb, timeout=timeout, kernel_name="python3", record_timing=False,
                        resources={"metadata": {"path": str(path.parent)}}).execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     seconds = time.perf_counter() - t0
     images = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
                  if "image/png" in o.get("data", {}))
