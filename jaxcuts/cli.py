@@ -3,7 +3,7 @@
     jaxcuts render SCENE [-o out.exr|.hdr|.pfm|.png] [--method M] [--width W --height H] [--seed S]
                          [--spp N] [--stats out.json] [--quiet] [--hide-emitters] [-D key=value ...]
                          [--workers N] [--scheduler tcp://HOST:PORT]
-    jaxcuts bench {build,workers,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks,spikes,peers} [...]
+    jaxcuts bench {build,workers,lightcuts,table2,fig4,fig6,pareto,ablate,compile,notebooks,spikes,peers,tune} [...]
     jaxcuts fetch [NAME ...] [--list]
     jaxcuts batch SWEEP --out DIR [--workers N] [--scheduler ADDRESS]
     jaxcuts report DIR
@@ -129,7 +129,7 @@ def _cmd_render(args) -> int:
 
 
 _BENCHES = ("build", "workers", "lightcuts", "table2", "fig4", "fig6", "pareto", "ablate", "compile", "notebooks",
-            "spikes", "peers")
+            "spikes", "peers", "tune")
 
 
 def _check_writable(path: Path, what: str):

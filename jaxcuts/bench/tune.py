@@ -1,0 +1,181 @@
+"""`jaxcuts bench tune`: the tuner's pick against the fastest point of a 5x5 grid, and its cost.
+
+For each scene, in one process on the same scene object:
+
+1. **The grid.** Lightcuts and the spatial method at every point of a K x K grid over the tuning
+   box (`jaxcuts._tune.design_points`, ``gridK``: `grid_res` log-spaced over 10-120, `angle_deg`
+   even over 2-40 degrees; the paper's default (40, 10) added) render in `--repeats` rounds,
+   after one warm-up render of each method (the first render compiles; the others reuse its
+   kernels), in which every configuration renders once, in an order shuffled per round
+   (a change of load hits all of them). Times are medians of the rounds (``time_total_s``). Each
+   configuration's counting statistics are kept (they do not depend on the round), which is what
+   `jaxcuts._tune.calibrate_cost_model --from-json` fits the cost model to.
+2. **The tuner.** ``jc.tune(scene)`` at the same size and the default spatial render, warm, in
+   `--repeats` interleaved rounds: its cost is the median tuning time over the median default
+   render's. The pick's time is the grid's measured time at the picked point (the tuner picks
+   among the same grid's points), so the pick, the grid's fastest point, the defaults and
+   Lightcuts are compared within one side-by-side run.
+
+``--grid-json FILE`` reuses the grids (and the tuner rows) of an earlier run for the scenes it
+has; the JSON (``--out``) is written after every scene, so a run that dies keeps what it finished.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import statistics
+import time
+
+from ._common import add_render_args, loaded_scenes, markdown_table, parser, write_results
+
+COUNT_KEYS = ("points", "search_steps_mean", "search_steps_points_mean", "shadow_rays", "clusters",
+              "passes", "initial_passes", "fallback_points", "cut_size_mean", "initial_cut_steps_total",
+              "initial_cut_size_mean", "points_per_cluster_mean")
+
+
+def _stats_row(stats: dict) -> dict:
+    keep = {k: stats[k] for k in COUNT_KEYS if k in stats}
+    keep.update({k: v for k, v in stats.items() if k.startswith("time_") and isinstance(v, float)})
+    return keep
+
+
+def measure_grid(scene, points, *, repeats: int, seed: int, log=print) -> list[dict]:
+    """Lightcuts and the spatial method at `points` ``(m, 2)``: one row each (times of every round,
+    their median, the counts)."""
+    import jaxcuts as jc
+
+    configs = [("lightcuts", None, None)] + [("spatial", int(g), float(a)) for g, a in points]
+
+    def one(cfg):
+        m, g, a = cfg
+        kw = {} if m == "lightcuts" else dict(grid_res=g, angle_deg=a)
+        return jc.render(scene, m, seed=seed, **kw)
+
+    t0 = time.perf_counter()
+    for cfg in configs[:2]:  # warm-up: compilation (one render of each method compiles its kernels)
+        one(cfg)
+    log(f"  {scene.name}: warm-up {time.perf_counter() - t0:.1f} s")
+    times = {c: [] for c in configs}
+    stats = {}
+    rng = random.Random(seed)
+    for r in range(repeats):
+        order = list(configs)
+        rng.shuffle(order)
+        t0 = time.perf_counter()
+        for cfg in order:
+            res = one(cfg)
+            times[cfg].append(res.stats["time_total_s"])
+            stats[cfg] = _stats_row(res.stats)
+        log(f"  {scene.name}: round {r + 1}/{repeats} {time.perf_counter() - t0:.1f} s")
+    rows = []
+    for cfg in configs:
+        m, g, a = cfg
+        rows.append(dict(scene=scene.name, method=m, grid_res=g, angle_deg=a, times=times[cfg],
+                         time_s=statistics.median(times[cfg]), stats=stats[cfg]))
+    return rows
+
+
+def measure_tuner(scene, *, repeats: int, seed: int, log=print) -> dict:
+    """``jc.tune`` and the default spatial render, warm, in interleaved rounds."""
+    import jaxcuts as jc
+
+    w, h = scene.camera.width, scene.camera.height
+    res = jc.tune(scene, width=w, height=h, seed=seed)  # warm-up
+    jc.render(scene, "spatial", seed=seed)
+    t_tune, t_default = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = jc.tune(scene, width=w, height=h, seed=seed)
+        t_tune.append(time.perf_counter() - t0)
+        t_default.append(jc.render(scene, "spatial", seed=seed).stats["time_total_s"])
+    log(f"  {scene.name}: tune {statistics.median(t_tune):.2f} s, default render "
+        f"{statistics.median(t_default):.2f} s: pick ({res.grid_res}, {res.angle_deg:g}), {res.method}")
+    return dict(scene=scene.name, tune_times=t_tune, default_times=t_default,
+                tune_s=statistics.median(t_tune), default_s=statistics.median(t_default),
+                grid_res=res.grid_res, angle_deg=res.angle_deg, method=res.method,
+                result=res.to_dict())
+
+
+def summary(scene: str, grid: list[dict], tuner: dict | None) -> dict:
+    """One check-table row: the grid's fastest point, the defaults, Lightcuts, and the pick."""
+    from .._tune import DEFAULT_PARAMS
+
+    lc = next(r for r in grid if r["method"] == "lightcuts")
+    sp = [r for r in grid if r["method"] == "spatial"]
+    best = min(sp, key=lambda r: r["time_s"])
+    default = next(r for r in sp if (r["grid_res"], r["angle_deg"]) == tuple(DEFAULT_PARAMS))
+    row = dict(scene=scene, lightcuts_s=lc["time_s"], best=f"({best['grid_res']}, {best['angle_deg']:g})",
+               best_s=best["time_s"], default_s=default["time_s"], best_over_lc=lc["time_s"] / best["time_s"],
+               grid_spread=max(r["time_s"] for r in sp) / best["time_s"])
+    if tuner:
+        pick = next((r for r in sp if (r["grid_res"], r["angle_deg"]) == (tuner["grid_res"],
+                                                                         tuner["angle_deg"])), None)
+        row.update(pick=f"({tuner['grid_res']}, {tuner['angle_deg']:g})", method=tuner["method"],
+                   cost_renders=tuner["tune_s"] / tuner["default_s"], tune_s=tuner["tune_s"])
+        if pick is not None:
+            row.update(pick_s=pick["time_s"], pick_over_best=pick["time_s"] / best["time_s"],
+                       pick_over_default=pick["time_s"] / default["time_s"],
+                       pick_over_lc=pick["time_s"] / lc["time_s"])
+            chosen = lc["time_s"] if tuner["method"] == "lightcuts" else pick["time_s"]
+            row["chosen_over_fastest"] = chosen / min(best["time_s"], lc["time_s"])
+    return row
+
+
+COLUMNS = [("scene", "scene", ""), ("cost_renders", "tuning cost (default renders)", ".2f"),
+           ("pick", "pick", ""), ("pick_s", "pick s", ".2f"), ("best", "grid's fastest", ""),
+           ("best_s", "its s", ".2f"), ("pick_over_best", "pick / fastest", ".3f"),
+           ("default_s", "default s", ".2f"), ("pick_over_default", "pick / default", ".3f"),
+           ("lightcuts_s", "Lightcuts s", ".2f"), ("pick_over_lc", "pick / Lightcuts", ".3f"),
+           ("method", "method", ""), ("chosen_over_fastest", "chosen / fastest of all", ".3f"),
+           ("grid_spread", "grid's slowest / fastest", ".2f")]
+
+
+def main(argv=None) -> int:
+    from .._tune import DEFAULT_PARAMS, design_points
+
+    p = parser("tune", __doc__.splitlines()[0])
+    add_render_args(p, quick_pixels=0, repeats=2)
+    p.set_defaults(width=320, height=240, scenes=["study", "pavilion", "cornell", "temple", "conference",
+                                                  "market", "hall"])
+    p.add_argument("--levels", type=int, default=5, help="grid levels per parameter (default 5: 5x5)")
+    p.add_argument("--grid-json", help="reuse the grids (and tuner rows) of this earlier --out")
+    p.add_argument("--no-tuner", action="store_true", help="measure the grids only")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.width, args.height, args.repeats = 160, 120, 1
+    points = design_points(f"grid{args.levels}")
+    if not any((int(g), float(a)) == DEFAULT_PARAMS for g, a in points):
+        points = [tuple(x) for x in points] + [DEFAULT_PARAMS]
+    old = json.load(open(args.grid_json)) if args.grid_json else {}
+    grids = dict(old.get("grids", {}))
+    tuners = dict(old.get("tuners", {}))
+    rows = []
+    key = f"{args.width}x{args.height}"
+
+    def save():
+        write_results(args.out, dict(benchmark="tune", width=args.width, height=args.height,
+                                     repeats=args.repeats, levels=args.levels, grids=grids, tuners=tuners,
+                                     rows=rows))
+
+    for scene in loaded_scenes(args):
+        name = f"{scene.name} {key}"
+        if name not in grids:
+            grids[name] = measure_grid(scene, points, repeats=args.repeats, seed=args.seed,
+                                       log=lambda m: print(m, flush=True))
+            save()
+        if not args.no_tuner and name not in tuners:
+            tuners[name] = measure_tuner(scene, repeats=args.repeats, seed=args.seed,
+                                         log=lambda m: print(m, flush=True))
+        rows.append(summary(name, grids[name], tuners.get(name)))
+        save()
+        print(markdown_table(rows[-1:], COLUMNS), flush=True)
+    print()
+    print(markdown_table(rows, COLUMNS))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main(sys.argv[1:]))
