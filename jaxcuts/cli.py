@@ -192,7 +192,7 @@ def _register_extra():
         "fetch": ("jaxcuts._fetch", "cli_main", "download real assets into the cache", "cli_setup"),
         "batch": ("jaxcuts._batch", "cli_main", "run a parameter sweep (resumable; local or Dask)", "cli_setup"),
         "report": ("jaxcuts._report", "cli_main", "summarise a sweep's results", "cli_setup"),
-        "tune": ("jaxcuts._tune", "cli_main", "fit grid_res and angle_deg of the spatial method", "cli_setup"),
+        "tune": ("jaxcuts._tune", "cli_main", "choose grid_res, angle_deg and the method for a scene (or --calibrate the cost model)", "cli_setup"),
     }
     for name, spec in candidates.items():
         if importlib.util.find_spec(spec[0]) is not None:

@@ -11,6 +11,7 @@ similar normals and the same material have similar light cuts. One module per st
 - `counts`: node bounds at points, the over-split counts;
 - `waves`: the waves of each cluster's points and their searches from start cuts;
 - `meets`: meets of the samples' cuts (per cluster, local, sized by leave-one-out);
+- `probe`: the work of many settings counted on samples of their clusters (the tuner's);
 - `driver`: `spatial_search`, a driver over those stages (the fallback of small clusters,
   `searched_clusters`), and `SpatialResult`;
 - `method`: `SpatialOptions` (the grid and the clustering), and `render_spatial`.
@@ -35,5 +36,6 @@ from .meets import (LOCAL, LOCAL_BUDGET, LOCAL_CHOICES, _group_rows, _local_meet
                     _push_roots, _refine_after_wave, _sort_prefix, _unique_rows, _walk_arrays,
                     meet_of_cuts)
 from .method import SPATIAL_STAGES, SpatialOptions, render_spatial
+from .probe import ProbeResult, ProbeSetting, probe, setting_counts
 from .waves import (_TIME_KEYS, _add_stats, _merge_call_stats, _search_calls, _search_from_cuts,
                     _spread_rank, _width_groups)

@@ -103,7 +103,7 @@ def _replace_rows(cut: np.ndarray, which: np.ndarray, rows: np.ndarray) -> np.nd
 
 def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Clustering, *,
                  error_ratio: float = 0.02, max_cut: int = 1000, searched: np.ndarray | None = None,
-                 progress: bool = False):
+                 progress: bool = False, corners: np.ndarray | None = None):
     """The initial cut of every cluster, searched at its representative (docs/design.md §4.3).
 
     The shared vectorized search (`jaxcuts._cuts.search`) from the roots, with the paper's two
@@ -122,7 +122,8 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
     `materials`: the scene's `MaterialTable`; `grid`, `clustering`; the criterion; `searched`
     (k,) bool: the clusters whose representative is searched (default: all); the others get the
     tree's roots as their cut, at no cost (the fallback of small clusters,
-    `driver.searched_clusters`).
+    `driver.searched_clusters`); `corners` (k, 8, 3): every cluster's cell corners, instead of
+    `grid`'s (the tuner's probe searches clusters of several grids at once, `probe`).
 
     **Returns:** ``(InitialCuts, stats)`` (`stats` of the search).
     """
@@ -137,11 +138,11 @@ def initial_cuts(tree, lights, points, materials, grid: Grid, clustering: Cluste
     rows = np.zeros((0, 1), np.int32)
     if len(sel):
         reps = points.subset(clustering.representative[sel])
-        corners = grid.corners(clustering.cell[sel]).astype(np.float32)
+        box = (grid.corners(clustering.cell[sel]) if corners is None else corners[sel]).astype(np.float32)
         res = search(tree, lights, reps, materials, _no_visibility,
                      error_ratio=error_ratio * THRESHOLD_SCALE,
                      max_cut=max_cut, bound_fn=cell_corner_bound, use_visibility=False,
-                     point_extra=corners, return_cut="nodes", progress=progress)
+                     point_extra=box, return_cut="nodes", progress=progress)
         rows = _pack_rows(res.cut, res.cut >= 0)
         size[sel] = res.cut_size
         steps[sel] = res.search_steps

@@ -10,11 +10,12 @@ For each scene, in one process on the same scene object:
    (a change of load hits all of them). Times are medians of the rounds (``time_total_s``). Each
    configuration's counting statistics are kept (they do not depend on the round), which is what
    `jaxcuts._tune.calibrate_cost_model --from-json` fits the cost model to.
-2. **The tuner.** ``jc.tune(scene)`` at the same size and the default spatial render, warm, in
-   `--repeats` interleaved rounds: its cost is the median tuning time over the median default
-   render's. The pick's time is the grid's measured time at the picked point (the tuner picks
-   among the same grid's points), so the pick, the grid's fastest point, the defaults and
-   Lightcuts are compared within one side-by-side run.
+2. **The tuner.** ``jc.tune(scene)`` at the same size, warm, in `--tuner-repeats` rounds beside
+   the renders that judge it: its pick, the grid's fastest point (from step 1), the defaults and
+   Lightcuts, in an order shuffled per round. Its cost is the median tuning time over the
+   default render's median; the pick, the fastest point, the defaults and Lightcuts are compared
+   by their medians in these rounds (the grid's fastest point of step 1 is the minimum of many
+   noisy medians, so it is timed again beside the pick).
 
 ``--grid-json FILE`` reuses the grids (and the tuner rows) of an earlier run for the scenes it
 has; the JSON (``--out``) is written after every scene, so a run that dies keeps what it finished.
@@ -76,29 +77,52 @@ def measure_grid(scene, points, *, repeats: int, seed: int, log=print) -> list[d
     return rows
 
 
-def measure_tuner(scene, *, repeats: int, seed: int, log=print) -> dict:
-    """``jc.tune`` and the default spatial render, warm, in interleaved rounds."""
+def measure_tuner(scene, grid: list[dict], *, repeats: int, seed: int, log=print) -> dict:
+    """``jc.tune`` and, side by side with it in `repeats` rounds (warm, shuffled), the renders
+    that judge its pick: the pick, the grid's fastest point, the defaults and Lightcuts."""
     import jaxcuts as jc
+    from .._tune import DEFAULT_PARAMS
 
     w, h = scene.camera.width, scene.camera.height
     res = jc.tune(scene, width=w, height=h, seed=seed)  # warm-up
-    jc.render(scene, "spatial", seed=seed)
-    t_tune, t_default = [], []
+    sp = [r for r in grid if r["method"] == "spatial"]
+    best = min(sp, key=lambda r: r["time_s"])
+    configs = [("lightcuts", None, None)] + list(dict.fromkeys(
+        [("spatial", res.grid_res, res.angle_deg), ("spatial", best["grid_res"], best["angle_deg"]),
+         ("spatial", *DEFAULT_PARAMS)]))
+    times = {c: [] for c in configs}
+    t_tune = []
+    rng = random.Random(seed + 1)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = jc.tune(scene, width=w, height=h, seed=seed)
-        t_tune.append(time.perf_counter() - t0)
-        t_default.append(jc.render(scene, "spatial", seed=seed).stats["time_total_s"])
-    log(f"  {scene.name}: tune {statistics.median(t_tune):.2f} s, default render "
-        f"{statistics.median(t_default):.2f} s: pick ({res.grid_res}, {res.angle_deg:g}), {res.method}")
-    return dict(scene=scene.name, tune_times=t_tune, default_times=t_default,
-                tune_s=statistics.median(t_tune), default_s=statistics.median(t_default),
-                grid_res=res.grid_res, angle_deg=res.angle_deg, method=res.method,
-                result=res.to_dict())
+        order = ["tune"] + list(configs)
+        rng.shuffle(order)
+        for cfg in order:
+            if cfg == "tune":
+                t0 = time.perf_counter()
+                res = jc.tune(scene, width=w, height=h, seed=seed)
+                t_tune.append(time.perf_counter() - t0)
+                continue
+            m, g, a = cfg
+            kw = {} if m == "lightcuts" else dict(grid_res=g, angle_deg=a)
+            times[cfg].append(jc.render(scene, m, seed=seed, **kw).stats["time_total_s"])
+    med = {c: statistics.median(v) for c, v in times.items()}
+    pick = med[("spatial", res.grid_res, res.angle_deg)]
+    fastest = med[("spatial", best["grid_res"], best["angle_deg"])]
+    default = med[("spatial", *DEFAULT_PARAMS)]
+    lc = med[("lightcuts", None, None)]
+    out = dict(scene=scene.name, tune_times=t_tune, tune_s=statistics.median(t_tune), grid_res=res.grid_res,
+               angle_deg=res.angle_deg, method=res.method, pick_s=pick, best_s=fastest, default_s=default,
+               lightcuts_s=lc, best=[best["grid_res"], best["angle_deg"]],
+               times={f"{m} {g} {a}": v for (m, g, a), v in times.items()}, result=res.to_dict())
+    log(f"  {scene.name}: tune {out['tune_s']:.2f} s = {out['tune_s'] / default:.2f} default renders; "
+        f"pick ({res.grid_res}, {res.angle_deg:g}) {pick:.2f} s, fastest ({best['grid_res']}, "
+        f"{best['angle_deg']:g}) {fastest:.2f} s, default {default:.2f} s, Lightcuts {lc:.2f} s: {res.method}")
+    return out
 
 
 def summary(scene: str, grid: list[dict], tuner: dict | None) -> dict:
-    """One check-table row: the grid's fastest point, the defaults, Lightcuts, and the pick."""
+    """One check-table row: the grid's fastest point, the defaults, Lightcuts, and the pick (with
+    the tuner, all from its side-by-side rounds)."""
     from .._tune import DEFAULT_PARAMS
 
     lc = next(r for r in grid if r["method"] == "lightcuts")
@@ -109,16 +133,14 @@ def summary(scene: str, grid: list[dict], tuner: dict | None) -> dict:
                best_s=best["time_s"], default_s=default["time_s"], best_over_lc=lc["time_s"] / best["time_s"],
                grid_spread=max(r["time_s"] for r in sp) / best["time_s"])
     if tuner:
-        pick = next((r for r in sp if (r["grid_res"], r["angle_deg"]) == (tuner["grid_res"],
-                                                                         tuner["angle_deg"])), None)
         row.update(pick=f"({tuner['grid_res']}, {tuner['angle_deg']:g})", method=tuner["method"],
-                   cost_renders=tuner["tune_s"] / tuner["default_s"], tune_s=tuner["tune_s"])
-        if pick is not None:
-            row.update(pick_s=pick["time_s"], pick_over_best=pick["time_s"] / best["time_s"],
-                       pick_over_default=pick["time_s"] / default["time_s"],
-                       pick_over_lc=pick["time_s"] / lc["time_s"])
-            chosen = lc["time_s"] if tuner["method"] == "lightcuts" else pick["time_s"]
-            row["chosen_over_fastest"] = chosen / min(best["time_s"], lc["time_s"])
+                   cost_renders=tuner["tune_s"] / tuner["default_s"], tune_s=tuner["tune_s"],
+                   pick_s=tuner["pick_s"], best_s=tuner["best_s"], default_s=tuner["default_s"],
+                   lightcuts_s=tuner["lightcuts_s"])
+        row.update(pick_over_best=row["pick_s"] / row["best_s"], pick_over_default=row["pick_s"] / row["default_s"],
+                   pick_over_lc=row["pick_s"] / row["lightcuts_s"])
+        chosen = row["lightcuts_s"] if tuner["method"] == "lightcuts" else row["pick_s"]
+        row["chosen_over_fastest"] = chosen / min(row["best_s"], row["lightcuts_s"])
     return row
 
 
@@ -141,6 +163,9 @@ def main(argv=None) -> int:
     p.add_argument("--levels", type=int, default=5, help="grid levels per parameter (default 5: 5x5)")
     p.add_argument("--grid-json", help="reuse the grids (and tuner rows) of this earlier --out")
     p.add_argument("--no-tuner", action="store_true", help="measure the grids only")
+    p.add_argument("--tuner-repeats", type=int, default=3,
+                   help="rounds of the tuner beside its judges: the pick, the grid's fastest, the defaults, "
+                        "Lightcuts (default 3)")
     args = p.parse_args(argv)
     if args.quick:
         args.width, args.height, args.repeats = 160, 120, 1
@@ -165,7 +190,7 @@ def main(argv=None) -> int:
                                        log=lambda m: print(m, flush=True))
             save()
         if not args.no_tuner and name not in tuners:
-            tuners[name] = measure_tuner(scene, repeats=args.repeats, seed=args.seed,
+            tuners[name] = measure_tuner(scene, grids[name], repeats=args.tuner_repeats, seed=args.seed,
                                          log=lambda m: print(m, flush=True))
         rows.append(summary(name, grids[name], tuners.get(name)))
         save()
