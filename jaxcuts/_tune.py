@@ -91,11 +91,18 @@ class CostModel:
         return dataclasses.asdict(self)
 
 
-#: Fitted by ``jaxcuts tune --calibrate`` (`calibrate_cost_model`) to the 5x5 grids of
-#: ``jaxcuts bench tune`` on this project's development machine (2 cores, one per render);
-#: docs/benchmarks.md, *Tuning*, has the runs and the fit's error.
-COST_MODEL = CostModel(step_us=0.10, lightcuts_step_us=0.12, ray_us=0.10, cluster_us=40.0, later_us=2.0,
-                       point_us=3.0, base_us=8.0, note="placeholder until calibrated")
+#: Fitted by ``jaxcuts tune --calibrate tune.json`` (`calibrate_cost_model`) to the 5x5 grids of
+#: ``jaxcuts bench tune --no-tuner --scenes study pavilion cornell temple conference --width 320
+#: --height 240 --repeats 2 --out tune.json`` (commit 29ddc3d, one core a render, the other busy
+#: with the same benchmark on other scenes): 135 renders, mean relative error of a render's time
+#: 2.7 % (at most 14.6 %). The hall, the market and every 640x480 render were left out of the fit,
+#: to check it on scenes and a size it has not seen (docs/benchmarks.md, *Tuning*). The spatial
+#: method's per-point price and the common one came out 0: what the spatial method costs beyond
+#: Lightcuts' is in its clusters and its later points.
+COST_MODEL = CostModel(step_us=0.187, lightcuts_step_us=0.174, ray_us=0.0973, cluster_us=91.3, later_us=7.31,
+                       point_us=0.0, base_us=0.0,
+                       note="fitted to 135 renders at 320x240 of conference, cornell, pavilion, study, temple "
+                            "(the development machine, one core a render)")
 
 
 def cost_model_path():
