@@ -258,13 +258,13 @@ def calibrate_cost_model(rows: list[dict]) -> tuple[CostModel, dict]:
 # The tuner
 # --------------------------------------------------------------------------------------------
 
-def _points(scene, seed: int = 0):
-    """The scene's shading points at its camera (the hit pixels' first samples, as a render at
-    spp 1 shades them) and the camera rays' seconds."""
+def _points(scene, seed: int = 0, spp: int = 1):
+    """The scene's shading points at its camera, as a render at `spp` shades them, and the camera
+    rays' seconds."""
     from ._render import _shaded_points, gbuffer
 
     cam = scene.camera
-    _, pts, hit, seconds = gbuffer(scene, seed=seed)
+    _, pts, hit, seconds = gbuffer(scene, spp=spp, seed=seed)
     return _shaded_points(pts, hit, None, cam.height, cam.width)[1], seconds
 
 
@@ -312,8 +312,8 @@ class TuneResult:
 
 
 def tune(scene, *, width: int | None = None, height: int | None = None, levels: int = LEVELS,
-         grid_res_range=GRID_RES_RANGE, angle_range=ANGLE_RANGE, seed: int = 0, error_ratio: float = 0.02,
-         max_cut: int = 1000, cost_model: CostModel | None = None,
+         grid_res_range=GRID_RES_RANGE, angle_range=ANGLE_RANGE, seed: int = 0, spp: int = 1,
+         error_ratio: float = 0.02, max_cut: int = 1000, cost_model: CostModel | None = None,
          progress: Callable[[str], None] | None = None) -> TuneResult:
     """Choose `grid_res`, `angle_deg` and the method for `scene` (module docstring).
 
@@ -321,7 +321,8 @@ def tune(scene, *, width: int | None = None, height: int | None = None, levels: 
 
     - `scene`; `width`, `height`: the size you will render at (None: the scene camera's).
     - `levels`: candidates a parameter (the K of the K x K grid); `grid_res_range`, `angle_range`.
-    - `seed`, `error_ratio`, `max_cut`: as for `jaxcuts.render`.
+    - `seed`, `spp`, `error_ratio`, `max_cut`: as for `jaxcuts.render` (camera samples make
+      shading points as pixels do: tune with the `spp` you render with).
     - `cost_model`: a `CostModel` (default: this machine's calibrated one, `machine_cost_model`).
     - `progress`: a callable receiving a line per stage.
 
@@ -351,7 +352,9 @@ def tune(scene, *, width: int | None = None, height: int | None = None, levels: 
     cands = [(int(g), float(a)) for g, a in pts]
     if DEFAULT_PARAMS not in cands:
         cands.append(DEFAULT_PARAMS)
-    points, _ = _points(scene, seed)
+    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
+        raise SceneError(f"tune: spp must be a positive integer, got {spp!r}")
+    points, _ = _points(scene, seed, spp)
     if not len(points):
         raise SceneError("tune: the camera sees nothing at this size")
     tree = tree_for(scene, seed)
@@ -397,6 +400,7 @@ def cli_setup(parser) -> None:
     parser.add_argument("--grid-res-range", type=float, nargs=2, default=GRID_RES_RANGE, metavar=("LO", "HI"))
     parser.add_argument("--angle-range", type=float, nargs=2, default=ANGLE_RANGE, metavar=("LO", "HI"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--spp", type=int, default=1, help="camera samples a pixel you render with (default 1)")
     parser.add_argument("--error-ratio", type=float, default=0.02)
     parser.add_argument("--max-cut", type=int, default=1000)
     parser.add_argument("--calibrate", nargs="+", metavar="BENCH_JSON",
@@ -438,14 +442,15 @@ def cli_main(args) -> int:
         raise SceneError("tune: give a scene file (or --calibrate BENCH_JSON)")
     if not os.path.exists(args.scene):
         raise SceneError(f"{args.scene}: no such scene file")
-    for name in ("width", "height", "levels"):
+    for name in ("width", "height", "levels", "spp"):
         v = getattr(args, name)
         if v is not None and v < 1:
             raise SceneError(f"--{name}: must be positive, got {v}")
     scene = load_scene(args.scene)
     res = tune(scene, width=args.width, height=args.height, levels=args.levels,
                grid_res_range=tuple(args.grid_res_range), angle_range=tuple(args.angle_range),
-               seed=args.seed, error_ratio=args.error_ratio, max_cut=args.max_cut, progress=report)
+               seed=args.seed, spp=args.spp, error_ratio=args.error_ratio, max_cut=args.max_cut,
+               progress=report)
     text = json.dumps(res.to_dict(), indent=2)
     print(text)
     if args.output:

@@ -177,7 +177,10 @@ def test_cli_rejects_bad_input(tmp_path):
     for argv, match in (([str(tmp_path / "missing.toml")], "no such scene"),
                         ([cornell, "--width", "0"], "--width"),
                         ([cornell, "--levels", "1"], "grid needs at least 2"),
+                        ([cornell, "--spp", "0"], "--spp"),
                         ([], "give a scene"),
                         (["--calibrate", str(bad)], "not a `jaxcuts bench tune` result")):
         with pytest.raises(SceneError, match=match):
             tu.cli_main(parser.parse_args(argv))
+    with pytest.raises(SceneError, match="spp"):
+        tu.tune(load_scene(cornell), width=8, height=6, spp=0)

@@ -7,22 +7,25 @@ the clustering alone gives, for all the points, in milliseconds). The probe gets
 from the method's own stages run on a small sample, every setting's sample in the same search
 calls (one series of passes for all of them, as a render's parts share theirs):
 
-1. **Clusters, exactly**: every setting's grid, clustering and waves (`make_grid`,
-   `cluster_points`, `assign_waves`) over all the points.
+1. **Clusters, exactly**: every setting's grid and clustering of all the points (`make_grid`,
+   `cluster_points`), and its first waves' sizes as `assign_waves` makes them (`_counts`).
 2. **Anchors**: one random order of the points, the same for every setting (common random
-   numbers: the settings are compared on the same parts of the image). A setting takes anchors in
-   that order and the cluster of each, until its sampled points reach `budget` (at least
-   `min_anchors` anchors, at most `lc_points`). An anchor drawn uniformly lands in a cluster with probability
-   proportional to its size, so the mean over the anchors of their clusters' work *per point* is
-   an unbiased estimate of the render's work per point.
+   numbers: the settings are compared on the same parts of the image). A setting takes anchors
+   in that order, and the cluster of each, until its sampled clusters hold `budget` points to
+   search (at least `min_anchors` anchors, at most `lc_points`). An anchor drawn uniformly lands
+   in a cluster with probability proportional to its size, so the mean over the anchors of their
+   clusters' work *per point* is an unbiased estimate of the render's work per point.
 3. **The sampled clusters' work, as the render does it**: the representatives' initial cuts
    (`initial_cuts`, each with its own grid's cell corners), the first wave (the samples, from
    their cluster's cut), the local meets (`_local_meets`) and the searches of at most `later`
-   of the later points each (their work counts for all the cluster's later points: a later point's
-   search depends only on the samples). An anchor in a small cluster (the fallback) counts its
-   own Lightcuts search, which is what such points do.
-4. **Lightcuts**: the same searches from the roots at `lc_points` uniform points (the anchors
-   among them): Lightcuts' steps and rays a point.
+   of the later points each (their mean counts for all the cluster's later points: a later
+   point's search depends on the samples only). An anchor in a small cluster (the fallback)
+   counts its own search from the roots, which is what such points do. A cluster that several
+   settings share (the same points in a cell of the same grid) is searched once.
+4. **Lightcuts**: searches from the roots at the first `lc_points` points of the order (the
+   anchors among them): Lightcuts' steps and rays a point. A setting's estimate is the ratio of
+   its anchors' work to Lightcuts' at the same anchors times Lightcuts' mean (a ratio estimator:
+   the two works go together where the anchors fell).
 
 With every point an anchor and `later=None` the probe's counts are the render's exactly
 (tests/test_tune.py).
