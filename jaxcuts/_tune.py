@@ -105,21 +105,37 @@ COST_MODEL = CostModel(step_us=0.187, lightcuts_step_us=0.174, ray_us=0.0973, cl
                             "(the development machine, one core a render)")
 
 
-def cost_model_path():
-    """Where ``jaxcuts tune --calibrate`` keeps this machine's model: ``cache_dir()/cost_model.json``."""
+#: The same fit to threaded renders (the default: both cores of the development machine); see
+#: docs/benchmarks.md, *Tuning*. Placeholder: `COST_MODEL` until measured.
+COST_MODEL_THREADED = COST_MODEL
+
+
+def render_threads() -> int:
+    """The threads a default render uses here (``$JAXCUTS_THREADS`` or every usable core): a
+    machine's prices differ between one thread and many (Lightcuts' kernels gain more from XLA's
+    threads than the spatial method's host stages do), so a model belongs to a thread count."""
+    from ._embree import num_threads
+
+    return num_threads()
+
+
+def cost_model_path(threads: int | None = None):
+    """Where ``jaxcuts tune --calibrate`` keeps this machine's model for renders of `threads`
+    threads (default `render_threads`): ``cache_dir()/cost_model_<threads>.json``."""
     from ._config import cache_dir
 
-    return cache_dir() / "cost_model.json"
+    return cache_dir() / f"cost_model_{threads or render_threads()}.json"
 
 
-def machine_cost_model() -> CostModel:
-    """This machine's calibrated model (`cost_model_path`) when there is one, else `COST_MODEL`."""
-    p = cost_model_path()
+def machine_cost_model(threads: int | None = None) -> CostModel:
+    """This machine's calibrated model for `threads` (`cost_model_path`) when there is one, else
+    the shipped one: `COST_MODEL` for one thread, `COST_MODEL_THREADED` for more."""
+    threads = threads or render_threads()
     try:
-        d = json.loads(p.read_text())
+        d = json.loads(cost_model_path(threads).read_text())
         return CostModel(**{f.name: d[f.name] for f in dataclasses.fields(CostModel) if f.name in d})
     except (OSError, ValueError, TypeError, KeyError):
-        return COST_MODEL
+        return COST_MODEL if threads == 1 else COST_MODEL_THREADED
 
 
 def method_seconds(stats: dict) -> float:
@@ -425,16 +441,21 @@ def cli_main(args) -> int:
         grids = {}
         for path in args.calibrate:
             try:
-                grids.update(json.loads(open(path).read())["grids"])
+                d = json.loads(open(path).read())
+                grids.update(d["grids"])
             except (OSError, ValueError, KeyError) as e:
                 raise SceneError(f"--calibrate: {path}: not a `jaxcuts bench tune` result ({e})") from None
+            if d.get("threads", render_threads()) != render_threads():
+                raise SceneError(f"--calibrate: {path} was measured with {d['threads']} threads a render, "
+                                 f"this process renders with {render_threads()} (set JAXCUTS_THREADS to match)")
         model, rep = calibrate_cost_model(calibration_rows(grids, log=report))
         out = dict(model.to_dict(), time_error_mean=rep["time_error_mean"], time_error_max=rep["time_error_max"])
         write_json(cost_model_path(), out)
         text = json.dumps(out, indent=2)
         print(text)
         if report:
-            report(f"kept in {cost_model_path()} (used by jaxcuts tune on this machine)")
+            report(f"kept in {cost_model_path()} (used by jaxcuts tune on this machine at "
+                   f"{render_threads()} threads a render)")
         if args.output:
             write_json(args.output, out)
         return 0

@@ -148,6 +148,7 @@ def test_tune_and_calibrate_through_the_cli(tmp_path, capsys, monkeypatch):
     from jaxcuts.bench import tune as bench_tune
 
     monkeypatch.setenv("JAXCUTS_CACHE", str(tmp_path / "cache"))
+    assert tu.machine_cost_model(1) is tu.COST_MODEL and tu.machine_cost_model(2) is tu.COST_MODEL_THREADED
     bench = tmp_path / "bench.json"
     assert bench_tune.main(["--scenes", "cornell", "--width", "32", "--height", "24", "--levels", "2",
                             "--repeats", "1", "--no-tuner", "--out", str(bench)]) == 0
@@ -156,7 +157,9 @@ def test_tune_and_calibrate_through_the_cli(tmp_path, capsys, monkeypatch):
     tu.cli_setup(parser)
     assert tu.cli_main(parser.parse_args(["--calibrate", str(bench), "-q"])) == 0
     fitted = json.loads(capsys.readouterr().out)
+    assert json.loads(bench.read_text())["threads"] == tu.render_threads()
     assert tu.cost_model_path().exists() and fitted["note"].startswith("fitted to 6 renders")
+    assert tu.cost_model_path().name == f"cost_model_{tu.render_threads()}.json"
     assert tu.machine_cost_model().step_us == pytest.approx(fitted["step_us"])
     out = tmp_path / "tune.json"
     args = parser.parse_args([os.path.join(SCENES, "cornell.toml"), "--width", "24", "--height", "18",
@@ -174,12 +177,15 @@ def test_cli_rejects_bad_input(tmp_path):
     cornell = os.path.join(SCENES, "cornell.toml")
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(dict(grids={}, threads=tu.render_threads() + 1)))
     for argv, match in (([str(tmp_path / "missing.toml")], "no such scene"),
                         ([cornell, "--width", "0"], "--width"),
                         ([cornell, "--levels", "1"], "grid needs at least 2"),
                         ([cornell, "--spp", "0"], "--spp"),
                         ([], "give a scene"),
-                        (["--calibrate", str(bad)], "not a `jaxcuts bench tune` result")):
+                        (["--calibrate", str(bad)], "not a `jaxcuts bench tune` result"),
+                        (["--calibrate", str(other)], "threads a render")):
         with pytest.raises(SceneError, match=match):
             tu.cli_main(parser.parse_args(argv))
     with pytest.raises(SceneError, match="spp"):

@@ -178,8 +178,11 @@ def main(argv=None) -> int:
     rows = []
     key = f"{args.width}x{args.height}"
 
+    from .._tune import render_threads
+
     def save():
-        write_results(args.out, dict(benchmark="tune", width=args.width, height=args.height,
+        write_results(args.out, dict(benchmark="tune", threads=render_threads(), width=args.width,
+                                     height=args.height,
                                      repeats=args.repeats, levels=args.levels, grids=grids, tuners=tuners,
                                      rows=rows))
 
