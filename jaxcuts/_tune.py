@@ -16,8 +16,9 @@ rendering them:
    point of any method. The prices are fitted once per machine to the renders of
    ``jaxcuts bench tune`` (`calibrate_cost_model`: least squares of the relative errors with
    `optimistix`, the prices kept non-negative, a speed per scene that scales all its prices
-   alike, since a glossy scene's steps cost more than a diffuse one's); `COST_MODEL` is the
-   development machine's, ``jaxcuts tune --calibrate`` keeps a machine's own.
+   alike, since a glossy scene's steps cost more than a diffuse one's), one model per thread
+   count of a render: `COST_MODEL` (one thread) and `COST_MODEL_THREADED` are the development
+   machine's, ``jaxcuts tune --calibrate`` keeps a machine's own (`machine_cost_model`).
 3. **Choose** the cheapest setting, and the method: ``"spatial"`` when that setting's predicted
    time is below Lightcuts' by more than `MARGIN` (a scene's speed cancels in the ratio), else
    ``"lightcuts"``, with the best spatial setting still returned.
@@ -105,9 +106,16 @@ COST_MODEL = CostModel(step_us=0.187, lightcuts_step_us=0.174, ray_us=0.0973, cl
                             "(the development machine, one core a render)")
 
 
-#: The same fit to threaded renders (the default: both cores of the development machine); see
-#: docs/benchmarks.md, *Tuning*. Placeholder: `COST_MODEL` until measured.
-COST_MODEL_THREADED = COST_MODEL
+#: The same fit to threaded renders, the default here (both cores of the development machine, no
+#: `JAXCUTS_THREADS`): ``jaxcuts bench tune --no-tuner --scenes study pavilion cornell temple``
+#: at 320x240 and ``--scenes study pavilion cornell --width 160 --height 120`` (commit after
+#: 787989d, 189 renders), mean relative error of a render's time 5.4 % (at most 20.7 %: threaded
+#: renders vary more). A step costs half its one-core price, a searched cluster more (its
+#: host-side stages do not thread), a spatial shading point 3.3 us.
+COST_MODEL_THREADED = CostModel(step_us=0.0835, lightcuts_step_us=0.0930, ray_us=0.117, cluster_us=153.0,
+                                later_us=3.57, point_us=3.33, base_us=0.0,
+                                note="fitted to 189 threaded renders (2 cores) at 320x240 and 160x120 of "
+                                     "cornell, pavilion, study, temple (the development machine)")
 
 
 def render_threads() -> int:
