@@ -151,8 +151,11 @@ def host_threads() -> int:
     """Threads for the host-side loops that split over rows (the spatial meets,
     `jaxcuts._spatial.meets`): a render's ``workers`` when given, else ``$JAXCUTS_THREADS``
     (a worker process: 1), else every usable core."""
-    if _HOST_THREADS:
-        return _HOST_THREADS[-1]
+    return _HOST_THREADS[-1] if _HOST_THREADS else env_threads()
+
+
+def env_threads() -> int:
+    """Threads a render uses when none is given: ``$JAXCUTS_THREADS`` or every usable core."""
     env = os.environ.get("JAXCUTS_THREADS")
     return max(1, int(env)) if env else usable_cores()
 

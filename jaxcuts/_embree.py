@@ -10,7 +10,6 @@ diagonal`` and stops ``eps`` short of the light; directional lights test the hal
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -25,10 +24,9 @@ _CHUNK = 1 << 15
 
 def num_threads() -> int:
     """Threads used for tracing: ``$JAXCUTS_THREADS`` or the number of usable cores."""
-    from ._config import usable_cores
+    from ._config import env_threads
 
-    env = os.environ.get("JAXCUTS_THREADS")
-    return max(1, int(env)) if env else usable_cores()
+    return env_threads()
 
 
 @dataclasses.dataclass

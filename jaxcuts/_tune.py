@@ -118,27 +118,23 @@ COST_MODEL_THREADED = CostModel(step_us=0.0835, lightcuts_step_us=0.0930, ray_us
                                      "cornell, pavilion, study, temple (the development machine)")
 
 
-def render_threads() -> int:
-    """The threads a default render uses here (``$JAXCUTS_THREADS`` or every usable core): a
-    machine's prices differ between one thread and many (Lightcuts' kernels gain more from XLA's
-    threads than the spatial method's host stages do), so a model belongs to a thread count."""
-    from ._embree import num_threads
-
-    return num_threads()
-
-
 def cost_model_path(threads: int | None = None):
     """Where ``jaxcuts tune --calibrate`` keeps this machine's model for renders of `threads`
-    threads (default `render_threads`): ``cache_dir()/cost_model_<threads>.json``."""
-    from ._config import cache_dir
+    threads (default: a render's here, `jaxcuts._config.env_threads`): a machine's prices differ
+    between one thread and many (Lightcuts' kernels gain more from XLA's threads than the spatial
+    method's host stages do), so a model belongs to a thread count:
+    ``cache_dir()/cost_model_<threads>.json``."""
+    from ._config import cache_dir, env_threads
 
-    return cache_dir() / f"cost_model_{threads or render_threads()}.json"
+    return cache_dir() / f"cost_model_{threads or env_threads()}.json"
 
 
 def machine_cost_model(threads: int | None = None) -> CostModel:
     """This machine's calibrated model for `threads` (`cost_model_path`) when there is one, else
     the shipped one: `COST_MODEL` for one thread, `COST_MODEL_THREADED` for more."""
-    threads = threads or render_threads()
+    from ._config import env_threads
+
+    threads = threads or env_threads()
     try:
         d = json.loads(cost_model_path(threads).read_text())
         return CostModel(**{f.name: d[f.name] for f in dataclasses.fields(CostModel) if f.name in d})
@@ -440,6 +436,7 @@ def cli_main(args) -> int:
     import os
     import sys
 
+    from ._config import env_threads
     from ._io import write_json
     from ._loader import load_scene
     from ._scene import SceneError
@@ -453,9 +450,9 @@ def cli_main(args) -> int:
                 grids.update(d["grids"])
             except (OSError, ValueError, KeyError) as e:
                 raise SceneError(f"--calibrate: {path}: not a `jaxcuts bench tune` result ({e})") from None
-            if d.get("threads", render_threads()) != render_threads():
+            if d.get("threads", env_threads()) != env_threads():
                 raise SceneError(f"--calibrate: {path} was measured with {d['threads']} threads a render, "
-                                 f"this process renders with {render_threads()} (set JAXCUTS_THREADS to match)")
+                                 f"this process renders with {env_threads()} (set JAXCUTS_THREADS to match)")
         model, rep = calibrate_cost_model(calibration_rows(grids, log=report))
         out = dict(model.to_dict(), time_error_mean=rep["time_error_mean"], time_error_max=rep["time_error_max"])
         write_json(cost_model_path(), out)
@@ -463,7 +460,7 @@ def cli_main(args) -> int:
         print(text)
         if report:
             report(f"kept in {cost_model_path()} (used by jaxcuts tune on this machine at "
-                   f"{render_threads()} threads a render)")
+                   f"{env_threads()} threads a render)")
         if args.output:
             write_json(args.output, out)
         return 0

@@ -12,6 +12,7 @@ import jaxcuts as jc
 from conftest import SCENES
 from jaxcuts import SceneError, load_scene
 from jaxcuts import _tune as tu
+from jaxcuts._config import env_threads
 from jaxcuts._embree import LightVisibility, tracer_for
 from jaxcuts._spatial.probe import probe, setting_counts
 from jaxcuts._tree import tree_for
@@ -157,9 +158,9 @@ def test_tune_and_calibrate_through_the_cli(tmp_path, capsys, monkeypatch):
     tu.cli_setup(parser)
     assert tu.cli_main(parser.parse_args(["--calibrate", str(bench), "-q"])) == 0
     fitted = json.loads(capsys.readouterr().out)
-    assert json.loads(bench.read_text())["threads"] == tu.render_threads()
+    assert json.loads(bench.read_text())["threads"] == env_threads()
     assert tu.cost_model_path().exists() and fitted["note"].startswith("fitted to 6 renders")
-    assert tu.cost_model_path().name == f"cost_model_{tu.render_threads()}.json"
+    assert tu.cost_model_path().name == f"cost_model_{env_threads()}.json"
     assert tu.machine_cost_model().step_us == pytest.approx(fitted["step_us"])
     out = tmp_path / "tune.json"
     args = parser.parse_args([os.path.join(SCENES, "cornell.toml"), "--width", "24", "--height", "18",
@@ -178,7 +179,7 @@ def test_cli_rejects_bad_input(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     other = tmp_path / "other.json"
-    other.write_text(json.dumps(dict(grids={}, threads=tu.render_threads() + 1)))
+    other.write_text(json.dumps(dict(grids={}, threads=env_threads() + 1)))
     for argv, match in (([str(tmp_path / "missing.toml")], "no such scene"),
                         ([cornell, "--width", "0"], "--width"),
                         ([cornell, "--levels", "1"], "grid needs at least 2"),

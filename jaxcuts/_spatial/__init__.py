@@ -23,7 +23,7 @@ is re-exported here (`jaxcuts._render.METHODS` names ``jaxcuts._spatial:render_s
 
 from .counts import _count_over, _cut_parents, count_over_split, node_bounds_at, over_split_counts
 from .driver import (MAX_SAMPLES, MIN_CLUSTER, MIN_SAMPLES, SAMPLE_SHARE, SearchProblem,
-                     SpatialResult, Starts, Waves, WaveState, assign_waves, finish,
+                     SpatialResult, Starts, Waves, WaveState, assign_waves, finish, first_wave_sizes,
                      representative_cuts, search_wave, searched_clusters, spatial_search,
                      update_cluster_cuts, wave_samples, wave_starts)
 from .grid import (Clustering, Grid, _cluster_colours, _cos_threshold, cluster_image, cluster_map,

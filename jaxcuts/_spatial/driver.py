@@ -113,6 +113,13 @@ def searched_clusters(clustering: Clustering) -> np.ndarray:
     return clustering.size >= MIN_CLUSTER
 
 
+def first_wave_sizes(size: np.ndarray) -> np.ndarray:
+    """The first wave of searched clusters of `size` points: ``ceil(SAMPLE_SHARE * size)``, at
+    least `MIN_SAMPLES`, at most `MAX_SAMPLES` and at most the cluster."""
+    size = np.asarray(size, np.int64)
+    return np.minimum(np.clip(np.ceil(SAMPLE_SHARE * size), MIN_SAMPLES, MAX_SAMPLES).astype(np.int64), size)
+
+
 def assign_waves(clustering: Clustering) -> Waves:
     """Each point's wave, from its rank in its cluster's scan order: the first wave (the samples,
     ``ceil(SAMPLE_SHARE * size)`` points, at least `MIN_SAMPLES` and at most `MAX_SAMPLES`, or the
@@ -124,7 +131,7 @@ def assign_waves(clustering: Clustering) -> Waves:
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n) - first[clustering.cluster[order]]
     csize = clustering.size[clustering.cluster]
-    first = np.clip(np.ceil(SAMPLE_SHARE * csize), MIN_SAMPLES, MAX_SAMPLES).astype(np.int64)
+    first = first_wave_sizes(csize)
     if clustering.num_clusters:
         rank = _spread_rank(rank, csize, clustering.cluster, first)
     wave = (rank >= first).astype(np.int64)

@@ -8,7 +8,8 @@ from the method's own stages run on a small sample, every setting's sample in th
 calls (one series of passes for all of them, as a render's parts share theirs):
 
 1. **Clusters, exactly**: every setting's grid and clustering of all the points (`make_grid`,
-   `cluster_points`), and its first waves' sizes as `assign_waves` makes them (`_counts`).
+   `cluster_points`), and its first waves' sizes as `assign_waves` makes them
+   (`first_wave_sizes`).
 2. **Anchors**: one random order of the points, the same for every setting (common random
    numbers: the settings are compared on the same parts of the image). A setting takes anchors
    in that order, and the cluster of each, until its sampled clusters hold `budget` points to
@@ -38,7 +39,7 @@ import time
 
 import numpy as np
 
-from .driver import MAX_SAMPLES, MIN_SAMPLES, SAMPLE_SHARE, searched_clusters
+from .driver import first_wave_sizes, searched_clusters
 from .grid import Clustering, cluster_points, make_grid
 from .initial import InitialCuts, initial_cuts
 from .meets import _local_meets
@@ -76,13 +77,6 @@ class ProbeResult:
     lightcuts_rays: float
     lightcuts_points: int
     stats: dict
-
-
-def first_wave_sizes(size: np.ndarray) -> np.ndarray:
-    """The samples of searched clusters of `size` points (`assign_waves`: ``ceil(SAMPLE_SHARE *
-    size)``, at least `MIN_SAMPLES`, at most `MAX_SAMPLES`, at most the cluster)."""
-    size = np.asarray(size, np.int64)
-    return np.minimum(np.clip(np.ceil(SAMPLE_SHARE * size), MIN_SAMPLES, MAX_SAMPLES).astype(np.int64), size)
 
 
 def _members_of(cluster: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -218,7 +212,10 @@ def probe(tree, lights, points, materials, visibility_fn, bbox, settings, *, err
         later_mean = np.divide(s1, len1, out=np.zeros(kc), where=len1 > 0)
         per.append((extra + s0 + np.array(n_later, np.float64) * later_mean)
                    / np.maximum(len0 + np.array(n_later), 1))
-    lc_at = np.zeros(n)  # Lightcuts' work at its points (so at every anchor)
+    lc_at = []  # Lightcuts' steps and rays at its points (so at every anchor), by point
+    for work in (steps, rays):
+        lc_at.append(np.zeros(n))
+        lc_at[-1][pt[off:]] = work[off:]
     out = []
     for ch in chosen:
         cl, used = ch["cl"], ch["used"]
@@ -227,9 +224,8 @@ def probe(tree, lights, points, materials, visibility_fn, bbox, settings, *, err
         jmap = np.zeros(cl.num_clusters, np.int64)
         jmap[ch["sampled"]] = ch["combined"]
         est = []
-        for work, lc_mean, pc in ((steps, lc_steps, per[0]), (rays, lc_rays, per[1])):
-            lc_at[pt[off:]] = work[off:]
-            at = lc_at[used]
+        for lc_work, lc_mean, pc in zip(lc_at, (lc_steps, lc_rays), per):
+            at = lc_work[used]
             val = np.where(fb, at, pc[jmap[cid]] if kc else 0.0)
             # the ratio to Lightcuts' work at the same anchors, times Lightcuts' work a point: a
             # setting's work goes with Lightcuts' where the anchors fell, so the estimate's

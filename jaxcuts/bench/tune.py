@@ -9,7 +9,7 @@ For each scene, in one process on the same scene object:
    kernels), in which every configuration renders once, in an order shuffled per round
    (a change of load hits all of them). Times are medians of the rounds (``time_total_s``). Each
    configuration's counting statistics are kept (they do not depend on the round), which is what
-   `jaxcuts._tune.calibrate_cost_model --from-json` fits the cost model to.
+   ``jaxcuts tune --calibrate`` fits the cost model to.
 2. **The tuner.** ``jc.tune(scene)`` at the same size, warm, in `--tuner-repeats` rounds beside
    the renders that judge it: its pick, the grid's fastest point (from step 1), the defaults and
    Lightcuts, in an order shuffled per round. Its cost is the median tuning time over the
@@ -28,7 +28,7 @@ import random
 import statistics
 import time
 
-from ._common import add_render_args, loaded_scenes, markdown_table, parser, write_results
+from ._common import add_render_args, apply_quick, loaded_scenes, markdown_table, parser, write_results
 
 COUNT_KEYS = ("points", "search_steps_mean", "search_steps_points_mean", "shadow_rays", "clusters",
               "passes", "initial_passes", "fallback_points", "cut_size_mean", "initial_cut_steps_total",
@@ -41,17 +41,21 @@ def _stats_row(stats: dict) -> dict:
     return keep
 
 
+def _render(scene, cfg, seed: int):
+    """The render of a configuration ``(method, grid_res, angle_deg)`` (Lightcuts: None, None)."""
+    import jaxcuts as jc
+
+    m, g, a = cfg
+    return jc.render(scene, m, seed=seed, **({} if m == "lightcuts" else dict(grid_res=g, angle_deg=a)))
+
+
 def measure_grid(scene, points, *, repeats: int, seed: int, log=print) -> list[dict]:
     """Lightcuts and the spatial method at `points` ``(m, 2)``: one row each (times of every round,
     their median, the counts)."""
-    import jaxcuts as jc
-
     configs = [("lightcuts", None, None)] + [("spatial", int(g), float(a)) for g, a in points]
 
     def one(cfg):
-        m, g, a = cfg
-        kw = {} if m == "lightcuts" else dict(grid_res=g, angle_deg=a)
-        return jc.render(scene, m, seed=seed, **kw)
+        return _render(scene, cfg, seed)
 
     t0 = time.perf_counter()
     for cfg in configs[:2]:  # warm-up: compilation (one render of each method compiles its kernels)
@@ -102,9 +106,7 @@ def measure_tuner(scene, grid: list[dict], *, repeats: int, seed: int, log=print
                 res = jc.tune(scene, width=w, height=h, seed=seed)
                 t_tune.append(time.perf_counter() - t0)
                 continue
-            m, g, a = cfg
-            kw = {} if m == "lightcuts" else dict(grid_res=g, angle_deg=a)
-            times[cfg].append(jc.render(scene, m, seed=seed, **kw).stats["time_total_s"])
+            times[cfg].append(_render(scene, cfg, seed).stats["time_total_s"])
     med = {c: statistics.median(v) for c, v in times.items()}
     pick = med[("spatial", res.grid_res, res.angle_deg)]
     fastest = med[("spatial", best["grid_res"], best["angle_deg"])]
@@ -154,6 +156,7 @@ COLUMNS = [("scene", "scene", ""), ("cost_renders", "tuning cost (default render
 
 
 def main(argv=None) -> int:
+    from .._config import env_threads
     from .._tune import DEFAULT_PARAMS, design_points
 
     p = parser("tune", __doc__.splitlines()[0])
@@ -166,9 +169,7 @@ def main(argv=None) -> int:
     p.add_argument("--tuner-repeats", type=int, default=3,
                    help="rounds of the tuner beside its judges: the pick, the grid's fastest, the defaults, "
                         "Lightcuts (default 3)")
-    args = p.parse_args(argv)
-    if args.quick:
-        args.width, args.height, args.repeats = 160, 120, 1
+    args = apply_quick(p.parse_args(argv))
     points = design_points(f"grid{args.levels}")
     if not any((int(g), float(a)) == DEFAULT_PARAMS for g, a in points):
         points = [tuple(x) for x in points] + [DEFAULT_PARAMS]
@@ -178,12 +179,9 @@ def main(argv=None) -> int:
     rows = []
     key = f"{args.width}x{args.height}"
 
-    from .._tune import render_threads
-
     def save():
-        write_results(args.out, dict(benchmark="tune", threads=render_threads(), width=args.width,
-                                     height=args.height,
-                                     repeats=args.repeats, levels=args.levels, grids=grids, tuners=tuners,
+        write_results(args.out, dict(benchmark="tune", threads=env_threads(), width=args.width,
+                                     height=args.height, repeats=args.repeats, levels=args.levels, grids=grids, tuners=tuners,
                                      rows=rows))
 
     for scene in loaded_scenes(args):
