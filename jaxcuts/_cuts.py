@@ -248,7 +248,7 @@ class _Search:
         self.right = np.asarray(tree.right, np.int32)
         self.rep = np.asarray(tree.rep, np.int32)
         self.point = _pack_points(*pts)
-        self.point_t = np.ascontiguousarray(self.point.T)  # (16, n): `_pair_points` takes columns
+        self.point_t = np.ascontiguousarray(self.point.T)  # (16, n): `_pair_columns` gathers from it
         self.pos, self.nrm = pts[0], pts[1]
         self.extra = extra
         self.vis_fn = vis_fn
@@ -784,12 +784,13 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
     for flag, lo, hi in runs:
         for a, e, size in _pair_chunks(hi - lo, 2 * PAIR_CALL):
             a, e, k = a + lo, e + lo, e - a
-            # the kernel's shapes are the pair chunk's alone, not the chunk of points' (one
-            # compilation per point count was most of a cold spatial render's compile time)
-            cols, index = _pair_points(s.point_t, pi[a:e] + c0, size)
+            # the pairs' own point columns (gathered here): the kernel's shapes are the pair
+            # chunk's alone, not the chunk of points' (one compilation per point count was
+            # most of a cold spatial render's compile time)
             bb, ee, ray = clock.jax(
-                _evaluate_frontier, s.tarr, _pad_rows(node0[a:e], size, -1), cols, index, None,
-                s.ray_eps, bound_fn=None, glossy=flag, oriented=s.oriented, rays=rays)
+                _evaluate_frontier, s.tarr, _pad_rows(node0[a:e], size, -1),
+                _pair_columns(s.point_t, pi[a:e] + c0, size), None, s.ray_eps,
+                bound_fn=None, glossy=flag, oriented=s.oriented, rays=rays)
             bp[a:e] = np.asarray(bb)[:k]
             for c in range(3):
                 ep[c, a:e] = np.asarray(ee[c])[:k]
@@ -808,23 +809,15 @@ def _initial_batch(s: "_Search", raw: np.ndarray, c0: int, kpad: int) -> "_Batch
     return _Batch(pid, fr, b0, e0, v0, cnt0, cnt0.copy(), rays0)
 
 
-def _pair_points(point_t: np.ndarray, rows: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """The point columns of a chunk of pairs for `_evaluate_frontier`: its `rows` (the pairs'
-    points, grouped: each point's pairs adjacent, as `initial_pairs` orders them) as the distinct
-    points' columns of `point_t` ``(16, n)``, ``(16, size)`` (columns past them unset), and each
-    pair's column, ``(size,)`` int32 (0 past the pairs). A start cut of ~170 nodes sends 16
-    floats per point instead of per pair."""
-    k = len(rows)
-    new = np.empty(k, bool)
-    new[:1] = True
-    np.not_equal(rows[1:], rows[:-1], out=new[1:])
-    distinct = rows[new]
+def _pair_columns(point_t: np.ndarray, rows: np.ndarray, size: int) -> np.ndarray:
+    """The point columns of a chunk of pairs, ``(16, size)`` C-contiguous as the kernel takes
+    them (zero past the pairs): gathered row by row of `point_t` ``(16, n)``. A start cut has
+    about 170 pairs a point; gathering rows of 16 floats (``point[rows]``) and handing the kernel
+    their transpose made the kernel call copy them again (docs/design.md §3)."""
     cols = np.empty((point_t.shape[0], size), np.float32)
-    np.take(point_t, distinct, axis=1, out=cols[:, :len(distinct)], mode="clip")
-    index = np.zeros(size, np.int32)
-    np.cumsum(new, out=index[:k])
-    index[:k] -= 1
-    return cols, index
+    np.take(point_t, rows, axis=1, out=cols[:, :len(rows)], mode="clip")
+    cols[:, len(rows):] = 0
+    return cols
 
 
 def _custom_pairs(s: "_Search", point, node, bp, ep, rays):

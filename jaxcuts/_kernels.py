@@ -358,16 +358,12 @@ def _admit(pool: Pool, row, point, extra):
 
 
 @kernel(static_argnames=("bound_fn", "glossy", "oriented", "rays"))
-def _evaluate_frontier(tree: TreeArrays, node, points, index, extra, eps, *, bound_fn, glossy: bool,
+def _evaluate_frontier(tree: TreeArrays, node, points, extra, eps, *, bound_fn, glossy: bool,
                        oriented: bool, rays: bool):
     """The initial frontiers' kernel: bounds ``(K,)``, estimates as visible (three ``(K,)``
     channels) and, with `rays`, the shadow rays (`_shadow_rays`) of flat (point, node) pairs:
-    `node` ``(K,)``, the pair's column `index` ``(K,)`` in `points` ``(16, K)`` (the distinct
-    points of the pairs, `_pack_points` transposed, at most one per pair) and their `extra`
-    ``(K, ...)`` (None without a `bound_fn`). The pairs' point columns are gathered here, on the
-    device: a spatial start cut has ~170 pairs a point, and gathering 16 floats per pair on the
-    host, then transposing them, was most of `_initial_batch`'s own time (docs/design.md §3)."""
-    points = points[:, index]
+    `node` ``(K,)``, the pairs' point columns `points` ``(16, K)`` (`_pack_points`, transposed)
+    and their `extra` ``(K, ...)`` (None without a `bound_fn`)."""
     pcols = tuple(points[i] for i in range(16))
     bnd, est, cols = _evaluate_flat(tree, node, pcols, extra, 1.0, bound_fn, glossy, oriented,
                                     return_columns=True)

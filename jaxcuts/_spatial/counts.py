@@ -39,8 +39,7 @@ def node_bounds_at(tree, lights, points, materials, nodes: np.ndarray, *, tile: 
     for s in range(0, len(r), tile):
         e = min(len(r), s + tile)
         b, _, _ = _evaluate_frontier(tarr, _pad_rows(node[s:e], tile, -1),
-                                     _pad_rows(packed[r[s:e]], tile).T, np.arange(tile, dtype=np.int32),
-                                     None, np.float32(0),
+                                     _pad_rows(packed[r[s:e]], tile).T, None, np.float32(0),
                                      bound_fn=None, glossy=True, oriented=oriented, rays=True)
         bound[s:e] = np.asarray(b)[:e - s]
     out[r, c] = bound
