@@ -141,7 +141,7 @@ METHODS: dict[str, str] = {
     "coherent": "jaxcuts._coherence:render_coherent:CoherentOptions",
 }
 
-DEFAULTS = dict(error_ratio=0.02, max_cut=1000, grid_res=40, angle_deg=10.0, seed=0)
+DEFAULTS = dict(error_ratio=0.02, max_cut=1000, grid_res=None, angle_deg=10.0, seed=0)
 
 
 def get_method(name: str) -> tuple[Callable[[RenderContext], MethodOutput], type[Options]]:
@@ -174,7 +174,8 @@ def check_options(opts: dict, *, spp: int = 1, width: int | None = None, height:
             check_int(name, val, 1, 16384)
     check_float("error_ratio", opts["error_ratio"], 0.0, 1.0, open_lo=True, open_hi=True)
     check_int("max_cut", opts["max_cut"], 1, 1_000_000)
-    check_int("grid_res", opts["grid_res"], 1, 4096)
+    if opts["grid_res"] is not None:  # None: `default_grid_res` of the image, filled in by `render`
+        check_int("grid_res", opts["grid_res"], 1, 4096)
     check_float("angle_deg", opts["angle_deg"], 0.0, 180.0)
     check_int("seed", opts["seed"], 0)
     return opts
@@ -244,7 +245,7 @@ def _pixel_subset(pixels, h: int, w: int) -> np.ndarray:
 
 
 def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02, max_cut: int = 1000,
-           grid_res: int = 40, angle_deg: float = 10.0, seed: int = 0, spp: int = 1,
+           grid_res: int | None = None, angle_deg: float = 10.0, seed: int = 0, spp: int = 1,
            width: int | None = None, height: int | None = None, pixels=None, progress: bool = False,
            workers: int | None = None, scheduler: str | None = None, part_points: int | None = None,
            hide_emitters: bool | None = None, count_vpl_bound: bool = False,
@@ -255,7 +256,9 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     **Arguments:**
 
     - `error_ratio`, `max_cut`: the Lightcuts criterion (docs/design.md §3).
-    - `grid_res`, `angle_deg`: the spatial clustering of the paper (docs/design.md §4).
+    - `grid_res`, `angle_deg`: the spatial clustering of the paper (docs/design.md §4). `grid_res`
+      None (the default): the paper's 40 from 320x240 camera samples up, coarser below, to 10 at
+      160x120 (`jaxcuts._spatial.method.default_grid_res`; ``result.options["grid_res"]`` says which).
     - `seed`: representatives of the light tree and camera jitter.
     - `spp`: camera samples per pixel (1: through the pixel centre; more: stratified, jittered,
       box filter).
@@ -291,14 +294,18 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     opts = check_options(dict(error_ratio=error_ratio, max_cut=max_cut, grid_res=grid_res,
                               angle_deg=angle_deg, seed=seed), spp=spp, width=width, height=height)
     fn, options_class = get_method(method)
+    if width is not None or height is not None:
+        scene = scene.with_camera(scene.camera.with_resolution(width, height))
+    cam = scene.camera
+    if opts["grid_res"] is None:  # the image's default grid (all methods record it)
+        from ._spatial.method import default_grid_res
+
+        opts["grid_res"] = default_grid_res(cam.width, cam.height, spp)
     options = options_class.from_kwargs(dict(opts, spp=spp, **method_options), method)
     from . import _parallel
 
     explicit_workers = workers is not None
     workers, scheduler, part_points = _parallel.check_settings(workers, scheduler, part_points)
-    if width is not None or height is not None:
-        scene = scene.with_camera(scene.camera.with_resolution(width, height))
-    cam = scene.camera
     h, w = cam.height, cam.width
     t0 = time.perf_counter()
     tracer = tracer_for(scene)

@@ -296,7 +296,8 @@ class TuneResult:
       predicted faster than Lightcuts by more than `MARGIN`).
     - `grid_res`, `angle_deg`: the spatial method's best setting (also when `method` is Lightcuts).
     - `predicted_seconds`: that setting's predicted method time; `lightcuts_seconds`,
-      `default_seconds`: Lightcuts' and the defaults' (40, 10); all in the model's units (what
+      `default_seconds`: Lightcuts' and the paper's (40, 10) (a render's default from 320x240
+      up, `jaxcuts._spatial.method.default_grid_res`); all in the model's units (what
       the methods cost beyond what every render pays alike).
     - `settings`: one dict per candidate: grid_res, angle_deg, predicted seconds and the probe's
       counts (steps and rays a point, clusters, samples, later and fallback points, anchors).

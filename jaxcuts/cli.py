@@ -50,7 +50,9 @@ def _add_render_args(p: argparse.ArgumentParser):
                                            "count, else 1: pixel centres)")
     p.add_argument("--error-ratio", type=float, default=0.02, help="Lightcuts error ratio (default 0.02)")
     p.add_argument("--max-cut", type=int, default=1000, help="largest cut (default 1000)")
-    p.add_argument("--grid-res", type=int, default=40, help="spatial method: grid cells along the longest side")
+    p.add_argument("--grid-res", type=int, default=None,
+                   help="spatial method: grid cells along the longest side (default: 40 from 320x240 "
+                        "camera samples up, coarser below, to 10 at 160x120)")
     p.add_argument("--angle-deg", type=float, default=10.0, help="spatial method: normal angle threshold")
     p.add_argument("--stats", help="write the statistics as JSON to this file")
     p.add_argument("--no-png", action="store_true", help="do not write PNG previews")

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 import jaxcuts as jc
@@ -56,4 +57,23 @@ def test_render_rejects_an_unknown_option_before_any_work(scenes_dir):
         with pytest.raises(jc.SceneError, match=f"^{name}: not an option of method 'spatial'"):
             jc.render(scene, "spatial", **{name: value})
     res = jc.render(scene, "lightcuts", keep_cuts=True)
-    assert res.options["keep_cuts"] is True and res.options["grid_res"] == 40 and res.cuts is not None
+    # grid_res: the default grid of an 8x6 image (`default_grid_res`), recorded for every method
+    assert res.options["keep_cuts"] is True and res.options["grid_res"] == 10 and res.cuts is not None
+
+
+def test_the_default_grid_follows_the_image(scenes_dir):
+    import os
+
+    from jaxcuts._spatial.method import default_grid_res
+
+    # the paper's 40 from 320x240 camera samples up, in proportion below, 10 at 160x120 and under
+    assert default_grid_res(640, 480) == default_grid_res(320, 240) == 40
+    assert default_grid_res(160, 120, spp=4) == 40 and default_grid_res(240, 180) == 22
+    assert default_grid_res(160, 120) == default_grid_res(8, 6) == 10
+    scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=16, height=12)
+    auto = jc.render(scene, "spatial")
+    assert auto.options["grid_res"] == 10
+    same = jc.render(scene, "spatial", grid_res=10)
+    assert np.array_equal(auto.image, same.image)
+    paper = jc.render(scene, "spatial", grid_res=40)
+    assert paper.options["grid_res"] == 40 and paper.stats["clusters"] > auto.stats["clusters"]

@@ -15,6 +15,30 @@ SPATIAL_STAGES = ("time_tree_s", "time_grid_s", "time_clustering_s", "time_initi
                   "time_overhead_s", "time_coarsen_s", "time_over_split_s")
 
 
+#: the paper's grid, and the shading points from which it is the default (320x240, one sample)
+PAPER_GRID_RES = 40
+PAPER_GRID_POINTS = 320 * 240
+#: the coarsest default grid: 160x120's, where it was measured (docs/experiments.md)
+MIN_DEFAULT_GRID_RES = 10
+
+
+def default_grid_res(width: int, height: int, spp: int = 1) -> int:
+    """The grid of a render that does not set `grid_res`: the paper's 40 from 320x240 camera
+    samples (``width * height * spp``) up, and below that in proportion to them, to 10 at 160x120
+    and no coarser. A coarser grid gives a small image's clusters the points that pay for their
+    representative and samples: at 160x120 (one core) grid 10 against 40 made the spatial method
+    faster on all five scenes tried (LC s / spatial s: study 1.06 -> 1.36, temple 1.04 -> 1.09,
+    conference room 1.01 -> 1.03, monastery 1.07 -> 1.11, market 1.10 -> 1.15), and on both cores
+    the small rooms' measured 5x5 grids favour it too (docs/tune.json); at 320x240 a coarser grid
+    (20) lost on two of five (docs/experiments.md, *A grid scaled with the image*), so 40 stays
+    there and above (Table 2 and the 320x240 rows are the paper's setting). Between 160x120 and
+    320x240 the grid is interpolated in the number of samples."""
+    n = int(width) * int(height) * int(spp)
+    if n >= PAPER_GRID_POINTS:
+        return PAPER_GRID_RES
+    return max(MIN_DEFAULT_GRID_RES, int(round(PAPER_GRID_RES * n / PAPER_GRID_POINTS)))
+
+
 @dataclasses.dataclass(frozen=True)
 class SpatialOptions(Options):
     """`method="spatial"`: the common options and the paper's two, the grid and the clustering.
@@ -24,8 +48,9 @@ class SpatialOptions(Options):
     `LOCAL_BUDGET` of `meets`; docs/design.md §4 has the measurements behind them,
     docs/experiments.md what was tried instead and removed).
 
-    - `grid_res`, `angle_deg`: grid cells along the scene box's longest side (the paper: 40), and
-      the normals' angle threshold of the clustering (the paper: 10 degrees).
+    - `grid_res`, `angle_deg`: grid cells along the scene box's longest side (the paper: 40;
+      `jaxcuts.render` fills in `default_grid_res` of its image when not given), and the
+      normals' angle threshold of the clustering (the paper: 10 degrees).
     - `count_over_split`: count the over-split nodes (a statistic that costs time; off).
     """
 
