@@ -38,9 +38,12 @@ from typing import Callable
 
 import numpy as np
 
+from ._spatial.method import PAPER_GRID_RES, SpatialOptions
+
 GRID_RES_RANGE = (10, 120)
 ANGLE_RANGE = (2.0, 40.0)
-DEFAULT_PARAMS = (40, 10.0)
+# the paper's setting (a render's default from 320x240 up)
+DEFAULT_PARAMS = (PAPER_GRID_RES, SpatialOptions.angle_deg)
 #: grid levels per parameter of the candidates (5: the 5x5 grid of docs/benchmarks.md)
 LEVELS = 5
 #: the spatial method is chosen only when predicted faster than Lightcuts by more than this share

@@ -288,7 +288,9 @@ def write_cluster_png(path, result, scene, *, seed: int = 0):
 
     from PIL import Image
 
-    grid = make_grid(scene.bbox, int(result.options.get("grid_res", 40)))
+    from .method import PAPER_GRID_RES
+
+    grid = make_grid(scene.bbox, int(result.options.get("grid_res", PAPER_GRID_RES)))
     img = cluster_image(result.gbuffer, grid, float(result.options.get("angle_deg", 10.0)), seed=seed)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -26,13 +26,10 @@ def default_grid_res(width: int, height: int, spp: int = 1) -> int:
     """The grid of a render that does not set `grid_res`: the paper's 40 from 320x240 camera
     samples (``width * height * spp``) up, and below that in proportion to them, to 10 at 160x120
     and no coarser. A coarser grid gives a small image's clusters the points that pay for their
-    representative and samples: at 160x120 on one core grid 10 against 40 gave LC s / spatial s
-    of 1.10 against 0.93 (pavilion), 1.12 / 0.95 (study), 1.06 / 0.79 (Cornell box), 1.26 / 1.23
-    (hall), 1.17 / 1.15 (temple), 1.02 / 1.04 (conference room), 1.14 / 1.20 (market), and on both
-    cores 1.05 / 0.95 and 1.09 / 0.91 on the small rooms but 0.90 / 1.00 on the Cornell box
-    (docs/benchmarks.md, *Low resolutions*; an earlier run had five of five faster). At 320x240
-    a coarser grid (20) lost on two of five (docs/experiments.md, *A grid scaled with the
-    image*), so 40 stays there and above (Table 2 and the 320x240 rows are the paper's setting).
+    representative and samples: at 160x120 grid 10 made the small rooms 16-34 % faster than 40,
+    the other scenes within noise (docs/benchmarks.md, *Low resolutions*, which also has the one
+    it made slower: the Cornell box on both cores); at 320x240 a grid of 20 lost on two of five
+    scenes (docs/experiments.md, *A grid scaled with the image*), so 40 stays there and above.
     Between 160x120 and 320x240 the grid is interpolated in the number of samples (not measured)."""
     n = int(width) * int(height) * int(spp)
     if n >= PAPER_GRID_POINTS:
@@ -55,7 +52,7 @@ class SpatialOptions(Options):
     - `count_over_split`: count the over-split nodes (a statistic that costs time; off).
     """
 
-    grid_res: int = 40
+    grid_res: int = PAPER_GRID_RES
     angle_deg: float = 10.0
     count_over_split: bool = False
 

@@ -54,12 +54,9 @@ def measure_grid(scene, points, *, repeats: int, seed: int, log=print) -> list[d
     their median, the counts)."""
     configs = [("lightcuts", None, None)] + [("spatial", int(g), float(a)) for g, a in points]
 
-    def one(cfg):
-        return _render(scene, cfg, seed)
-
     t0 = time.perf_counter()
     for cfg in configs[:2]:  # warm-up: compilation (one render of each method compiles its kernels)
-        one(cfg)
+        _render(scene, cfg, seed)
     log(f"  {scene.name}: warm-up {time.perf_counter() - t0:.1f} s")
     times = {c: [] for c in configs}
     stats = {}
@@ -69,7 +66,7 @@ def measure_grid(scene, points, *, repeats: int, seed: int, log=print) -> list[d
         rng.shuffle(order)
         t0 = time.perf_counter()
         for cfg in order:
-            res = one(cfg)
+            res = _render(scene, cfg, seed)
             times[cfg].append(res.stats["time_total_s"])
             stats[cfg] = _stats_row(res.stats)
         log(f"  {scene.name}: round {r + 1}/{repeats} {time.perf_counter() - t0:.1f} s")
