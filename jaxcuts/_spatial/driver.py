@@ -31,6 +31,7 @@ import numpy as np
 from .grid import Clustering, Grid, cluster_points, make_grid
 from .initial import InitialCuts, initial_cuts
 from .meets import _local_meets, _refine_after_wave
+from .method import PAPER_GRID_RES
 from .waves import _add_stats, _search_from_cuts, _spread_rank
 
 # at most 16 samples a cluster: 8 or 4 left the temple's later points 4.1 or 8.7 over-split nodes
@@ -295,7 +296,7 @@ def finish(pb: SearchProblem, st: WaveState, grid: Grid, clustering: Clustering,
 
 
 def spatial_search(tree, lights, points, materials, visibility_fn, bbox, *, error_ratio: float = 0.02,
-                   max_cut: int = 1000, grid_res: int = 40, angle_deg: float = 10.0,
+                   max_cut: int = 1000, grid_res: int = PAPER_GRID_RES, angle_deg: float = 10.0,
                    over_split: bool = False, return_cut: bool = False,
                    progress: bool = False, clustering: Clustering | None = None) -> SpatialResult:
     """The paper's cut search for every shading point (docs/design.md §4).
