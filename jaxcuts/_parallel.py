@@ -596,22 +596,73 @@ def _parallel_stats(plan: Plan, results: list, workers: int, wall: float) -> dic
                 peak_rss_mb_total=float(parent + sum(worker_peaks)))
 
 
+def default_workers() -> int:
+    """The worker processes of a render that names none of `workers`, `scheduler`, `part_points`:
+    every usable core (`usable_cores`) as far as the memory available holds them
+    (`_workers_memory_allows`), or 1 -- one part in this process, threaded -- where
+    ``$JAXCUTS_THREADS`` is set (a worker of a render or of a sweep, or a user's explicit thread
+    count) or this process is itself a `multiprocessing` child (a Dask or pool worker: no nested
+    pools).
+
+    Worker processes are the default because they are faster here: on this 2-core machine,
+    warm, two workers against the threaded single part rendered the pavilion at 320x240 1.23x
+    (Lightcuts) and 1.29x (spatial) faster, and a one-shot ``jaxcuts render`` of the temple took
+    35.4 and 27.2 s against 45.2 and 31.2 s (warm compilation cache) and 34.2 against 48.2 s
+    (empty cache): the threads' host side holds the GIL, a worker's does not share it
+    (docs/design.md §8)."""
+    import multiprocessing
+
+    if os.environ.get("JAXCUTS_THREADS") or multiprocessing.parent_process() is not None:
+        return 1
+    pool = _POOLS.get("local")
+    if pool is not None and pool.workers <= usable_cores():  # keep the running pool (its memory
+        return pool.workers                                   # is no longer available)
+    return max(1, min(usable_cores(), _workers_memory_allows()))
+
+
+def _workers_memory_allows() -> int:
+    """How many workers the memory available now holds, each priced at twice this process's
+    resident memory (a worker holds the scene, its Embree scene and light tree as the parent
+    does, and a search's pools: docs/benchmarks.md, *Workers*, measured the hall's workers at
+    1.4 GB beside a 1.0 GB parent). Without ``/proc/meminfo``: no limit."""
+    try:
+        with open("/proc/meminfo") as f:
+            avail = next(int(line.split()[1]) for line in f if line.startswith("MemAvailable:"))
+        with open("/proc/self/statm") as f:
+            rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, StopIteration, ValueError, IndexError):
+        return sys.maxsize
+    return int(avail // max(2 * rss, 1))
+
+
+def default_part_threads(points: int) -> int:
+    """The threads each part of a default render of `points` shading points searches with: 1
+    where it runs on `default_workers` processes (more than one, and at least two parts), else
+    the threaded single part's (``$JAXCUTS_THREADS`` or every usable core). The tuner prices a
+    render with the cost model of that thread count (`jaxcuts._tune.machine_cost_model`)."""
+    from ._config import env_threads
+
+    if default_workers() > 1 and points // PART_POINTS >= 2:
+        return 1
+    return env_threads()
+
+
 def check_settings(workers, scheduler, part_points) -> tuple[int, str | None, int]:
-    """`render`'s `workers` (None: `usable_cores`), `scheduler` and `part_points` (None:
+    """`render`'s `workers` (None: `default_workers`), `scheduler` and `part_points` (None:
     `PART_POINTS`), checked (a `SceneError` naming the parameter).
 
-    With none of the three given, the render is one part in this process, its search, Embree and
-    XLA threaded over every usable core: on this project's 2-core machine that beats two worker
-    processes (the temple at 320x240, warm: 13.4 s against 14.8 s; a second `jaxcuts render` of
-    the temple at 640x480: 53.1 s against 57.2 s; docs/benchmarks.md, "Workers"), whose parts
-    run on one core each and whose first render compiles the kernels in every worker (a first
-    `jaxcuts render` of the temple with an empty cache: 72.4 s on two workers)."""
+    With none of the three given and `default_workers` 1, the render is one part in this
+    process, its search, Embree and XLA threaded over ``$JAXCUTS_THREADS`` (or every usable
+    core); otherwise its parts (`PART_POINTS` points at least, so an image below twice that is
+    still one part here) run on `default_workers` processes."""
     from ._options import check_int
 
     default = workers is None and scheduler is None and part_points is None
-    workers = usable_cores() if workers is None else check_int("workers", workers, 1, 4096)
-    if default:
-        return workers, None, sys.maxsize  # one part: the threaded in-process render
+    if default and default_workers() == 1:  # one part: the threaded in-process render
+        from ._config import env_threads
+
+        return env_threads(), None, sys.maxsize
+    workers = default_workers() if workers is None else check_int("workers", workers, 1, 4096)
     part_points = PART_POINTS if part_points is None else check_int("part_points", part_points, 1)
     if scheduler is not None:
         if not isinstance(scheduler, str) or "://" not in scheduler:

@@ -267,9 +267,10 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
       image is zero. Used for ground truth on big scenes.
     - `progress`: show a tqdm bar on stderr.
     - `workers`: worker processes the render is split over (1: this process, one core). By
-      default (none of `workers`, `scheduler`, `part_points` given) the render is one part in
-      this process, threaded over every usable core, the fastest on 2 cores
-      (`jaxcuts._parallel.check_settings`). With `workers` given the parts depend on the input
+      default (none of `workers`, `scheduler`, `part_points` given) one per usable core
+      (`jaxcuts._parallel.default_workers`: the fastest on 2 cores), for an image of at least
+      two parts; a smaller one, or any render in a process with ``$JAXCUTS_THREADS`` set or in
+      a worker process, is one part in this process, threaded. The parts depend on the input
       only, so the result does not depend on `workers` (docs/design.md §8). `scheduler`:
       ``"tcp://host:port"`` of a Dask cluster that runs the parts instead. `part_points`: shading
       points per part at least

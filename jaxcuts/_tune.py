@@ -347,7 +347,8 @@ def tune(scene, *, width: int | None = None, height: int | None = None, levels: 
     - `levels`: candidates a parameter (the K of the K x K grid); `grid_res_range`, `angle_range`.
     - `seed`, `spp`, `error_ratio`, `max_cut`: as for `jaxcuts.render` (camera samples make
       shading points as pixels do: tune with the `spp` you render with).
-    - `cost_model`: a `CostModel` (default: this machine's calibrated one, `machine_cost_model`).
+    - `cost_model`: a `CostModel` (default: this machine's calibrated one, `machine_cost_model`,
+      for the threads a default render's parts search with, `jaxcuts._parallel.default_part_threads`).
     - `progress`: a callable receiving a line per stage.
 
     **Returns:** a `TuneResult`.
@@ -372,7 +373,6 @@ def tune(scene, *, width: int | None = None, height: int | None = None, levels: 
         raise SceneError("tune: the scene has no lights")
     if width is not None or height is not None:
         scene = scene.with_camera(scene.camera.with_resolution(width, height))
-    model = cost_model or machine_cost_model()
     cands = [(int(g), float(a)) for g, a in pts]
     if DEFAULT_PARAMS not in cands:
         cands.append(DEFAULT_PARAMS)
@@ -381,6 +381,10 @@ def tune(scene, *, width: int | None = None, height: int | None = None, levels: 
     points, _ = _points(scene, seed, spp)
     if not len(points):
         raise SceneError("tune: the camera sees nothing at this size")
+    from ._parallel import default_part_threads
+
+    # priced at the threads the render's parts will have (worker processes: one each)
+    model = cost_model or machine_cost_model(default_part_threads(len(points)))
     tree = tree_for(scene, seed)
     visibility = LightVisibility(tracer_for(scene), scene.lights)
     if progress:

@@ -60,11 +60,13 @@ def _add_render_args(p: argparse.ArgumentParser):
                    help="black where camera rays miss, instead of the scene's environment map or sky, "
                         "and area emitters not shown where camera rays hit them (default: shown, "
                         "unless a Mitsuba file's integrator sets hide_emitters)")
-    p.add_argument("--threads", type=int, help="Embree tracing threads (default: all cores)")
+    p.add_argument("--threads", type=int,
+                   help="render in this process with this many threads (sets JAXCUTS_THREADS; "
+                        "default: worker processes, below)")
     p.add_argument("--workers", type=int,
                    help="worker processes the render is split over (1: this process on one core; "
-                        "default: one part in this process, threaded over every core); the image "
-                        "does not depend on it")
+                        "default: one per core, or one part in this process, threaded, for an "
+                        "image under 32,768 points); the image does not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the render's parts on an existing Dask cluster (tcp://host:port)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")

@@ -117,6 +117,44 @@ def test_bad_settings_are_one_line_errors(study):
         jc.render(study, "exact", part_points=0)
 
 
+def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatch):
+    """No `workers`, `scheduler` or `part_points`: the parts run on `default_workers` processes
+    (one per usable core, as the memory allows), or -- with ``JAXCUTS_THREADS`` set, or in a
+    worker process -- the render is one part in this process on that many threads."""
+    monkeypatch.delenv("JAXCUTS_THREADS", raising=False)
+    w = _parallel.default_workers()
+    assert 1 <= w <= _parallel.usable_cores()
+    if w > 1:
+        assert _parallel.check_settings(None, None, None) == (w, None, _parallel.PART_POINTS)
+    assert _parallel.check_settings(3, None, None) == (3, None, _parallel.PART_POINTS)
+    monkeypatch.setenv("JAXCUTS_THREADS", "2")
+    assert _parallel.default_workers() == 1
+    assert _parallel.check_settings(None, None, None) == (2, None, sys.maxsize)
+    monkeypatch.delenv("JAXCUTS_THREADS")
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:  # a child starts no pool of its own
+        assert pool.apply(_parallel.default_workers) == 1
+
+
+def test_a_default_render_in_parts_is_the_render_in_one_part(scenes_dir, monkeypatch):
+    """An image of at least two parts (32,768 points) renders on the default workers and gives
+    the image and maps of the same render in one part, threaded in this process."""
+    scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=224, height=168)
+    monkeypatch.delenv("JAXCUTS_THREADS", raising=False)
+    default = jc.render(scene, "spatial")
+    assert default.stats["parts"] >= 2  # the study's 37,632 pixels all hit
+    assert default.stats["workers"] == _parallel.default_workers()
+    monkeypatch.setenv("JAXCUTS_THREADS", "1")
+    one = jc.render(scene, "spatial")
+    assert one.stats["parts"] == 1
+    np.testing.assert_array_equal(default.image, one.image)
+    for k in one.maps:
+        np.testing.assert_array_equal(default.maps[k], one.maps[k], err_msg=k)
+    for k in ("shadow_rays", "cut_size_mean", "search_steps_mean", "clusters"):
+        assert default.stats[k] == one.stats[k], k  # the passes differ: a series per part
+
+
 def test_cli_checks_the_output_before_anything(tmp_path):
     """``-o /proc/x.exr``: one line, exit 2, before the scene is even read (a missing scene
     would be the error otherwise)."""
