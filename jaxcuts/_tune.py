@@ -452,23 +452,26 @@ def cli_main(args) -> int:
     report = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     if args.calibrate:
         grids = {}
+        threads = None  # the files' threads a render part (a model belongs to one)
         for path in args.calibrate:
             try:
                 d = json.loads(open(path).read())
                 grids.update(d["grids"])
             except (OSError, ValueError, KeyError) as e:
                 raise SceneError(f"--calibrate: {path}: not a `jaxcuts bench tune` result ({e})") from None
-            if d.get("threads", env_threads()) != env_threads():
-                raise SceneError(f"--calibrate: {path} was measured with {d['threads']} threads a render, "
-                                 f"this process renders with {env_threads()} (set JAXCUTS_THREADS to match)")
+            t = int(d.get("threads", env_threads()))
+            if threads is not None and t != threads:
+                raise SceneError(f"--calibrate: {path} was measured with {t} threads a render, "
+                                 f"{args.calibrate[0]} with {threads} (fit one model at a time)")
+            threads = t
         model, rep = calibrate_cost_model(calibration_rows(grids, log=report))
         out = dict(model.to_dict(), time_error_mean=rep["time_error_mean"], time_error_max=rep["time_error_max"])
-        write_json(cost_model_path(), out)
+        write_json(cost_model_path(threads), out)
         text = json.dumps(out, indent=2)
         print(text)
         if report:
-            report(f"kept in {cost_model_path()} (used by jaxcuts tune on this machine at "
-                   f"{env_threads()} threads a render)")
+            report(f"kept in {cost_model_path(threads)} (used by jaxcuts tune on this machine for "
+                   f"renders of {threads} threads a part)")
         if args.output:
             write_json(args.output, out)
         return 0

@@ -180,13 +180,15 @@ def test_cli_rejects_bad_input(tmp_path):
     bad.write_text("{}")
     other = tmp_path / "other.json"
     other.write_text(json.dumps(dict(grids={}, threads=env_threads() + 1)))
+    same = tmp_path / "same.json"
+    same.write_text(json.dumps(dict(grids={}, threads=env_threads())))
     for argv, match in (([str(tmp_path / "missing.toml")], "no such scene"),
                         ([cornell, "--width", "0"], "--width"),
                         ([cornell, "--levels", "1"], "grid needs at least 2"),
                         ([cornell, "--spp", "0"], "--spp"),
                         ([], "give a scene"),
                         (["--calibrate", str(bad)], "not a `jaxcuts bench tune` result"),
-                        (["--calibrate", str(other)], "threads a render")):
+                        (["--calibrate", str(same), str(other)], "threads a render")):
         with pytest.raises(SceneError, match=match):
             tu.cli_main(parser.parse_args(argv))
     with pytest.raises(SceneError, match="spp"):

@@ -153,7 +153,7 @@ COLUMNS = [("scene", "scene", ""), ("cost_renders", "tuning cost (default render
 
 
 def main(argv=None) -> int:
-    from .._config import env_threads
+    from .._parallel import default_part_threads
     from .._tune import DEFAULT_PARAMS, design_points
 
     p = parser("tune", __doc__.splitlines()[0])
@@ -177,9 +177,10 @@ def main(argv=None) -> int:
     key = f"{args.width}x{args.height}"
 
     def save():
-        write_results(args.out, dict(benchmark="tune", threads=env_threads(), width=args.width,
-                                     height=args.height, repeats=args.repeats, levels=args.levels, grids=grids, tuners=tuners,
-                                     rows=rows))
+        # the threads of the renders' parts: 1 where the default render runs on worker processes
+        write_results(args.out, dict(benchmark="tune", threads=default_part_threads(args.width * args.height),
+                                     width=args.width, height=args.height, repeats=args.repeats,
+                                     levels=args.levels, grids=grids, tuners=tuners, rows=rows))
 
     for scene in loaded_scenes(args):
         name = f"{scene.name} {key}"
