@@ -604,12 +604,10 @@ def default_workers() -> int:
     count) or this process is itself a `multiprocessing` child (a Dask or pool worker: no nested
     pools).
 
-    Worker processes are the default because they are faster here: on this 2-core machine,
-    warm, two workers against the threaded single part rendered the pavilion at 320x240 1.23x
-    (Lightcuts) and 1.29x (spatial) faster, and a one-shot ``jaxcuts render`` of the temple took
-    35.4 and 27.2 s against 45.2 and 31.2 s (warm compilation cache) and 34.2 against 48.2 s
-    (empty cache): the threads' host side holds the GIL, a worker's does not share it
-    (docs/design.md §8)."""
+    Worker processes are the default because they were faster than the threaded single part on
+    every render measured on the 2-core development machine, warm and one-shot, with an empty
+    compilation cache too: a thread's search shares the GIL with the other's host side, a
+    worker's does not (docs/design.md §8 has the numbers)."""
     import multiprocessing
 
     if os.environ.get("JAXCUTS_THREADS") or multiprocessing.parent_process() is not None:
@@ -623,8 +621,8 @@ def default_workers() -> int:
 def _workers_memory_allows() -> int:
     """How many workers the memory available now holds, each priced at twice this process's
     resident memory (a worker holds the scene, its Embree scene and light tree as the parent
-    does, and a search's pools: docs/benchmarks.md, *Workers*, measured the hall's workers at
-    1.4 GB beside a 1.0 GB parent). Without ``/proc/meminfo``: no limit."""
+    does, and a search's pools: the hall at 320x240 had workers of 1.60 GB beside a 1.04 GB
+    parent, docs/benchmarks.md, *Workers*). Without ``/proc/meminfo``: no limit."""
     try:
         with open("/proc/meminfo") as f:
             avail = next(int(line.split()[1]) for line in f if line.startswith("MemAvailable:"))
