@@ -4,8 +4,9 @@
 
 1. **Plan** (`plan_parts`, in the calling process): the shading points are split into parts that
    depend on the input alone (the points, the method and its options, `part_points`), never on
-   `workers` or on timing: contiguous runs of points in scan order (image strips) for ``exact``
-   and ``lightcuts``; whole clusters for ``spatial`` (the grid and the clustering are computed
+   `workers` or on timing: `PART_STRIPES` runs of points in scan order (image strips) a part,
+   dealt to the parts in turn, for ``exact`` and ``lightcuts``; whole clusters, striped the same
+   way, for ``spatial`` (the grid and the clustering are computed
    once here and each part gets its clusters, `RenderContext.hints["clustering"]`); bands of
    whole image blocks for ``reconstruction`` (``block_size``) and ``coherent`` (``max_block``).
    There are ``max(1, n // part_points)`` parts of about equal size (points; clusters are
@@ -74,9 +75,28 @@ class Plan:
     stats: dict  # the planning's own times (serial: ``time_grid_s``, ``time_clustering_s``)
 
 
+#: Stripes a part is dealt (`_striped_groups`): 8 stripes of consecutive points (or clusters)
+#: spread over the image, so that parts of different costs average out. Contiguous parts left
+#: a worker idle at the end: at 320x240 on two workers (4 parts) the conference room's spatial
+#: parts ran at a parallel efficiency of 0.85 (0.99 striped, 7.37 -> 6.80 s), Lightcuts' at
+#: 0.92 (0.97, 7.13 -> 6.72 s; docs/experiments.md, *A render in parts*).
+PART_STRIPES = 8
+
+
+def _striped_groups(weight: np.ndarray, k: int) -> np.ndarray:
+    """Group ids (k groups at most) of items in order: ``k * PART_STRIPES`` stripes of
+    consecutive items with about equal sums of `weight` (`_groups_by_weight`), stripe ``j`` in
+    group ``j mod k``."""
+    if k <= 1:
+        return np.zeros(len(weight), np.int64)
+    return _groups_by_weight(weight, k * PART_STRIPES) % k
+
+
 def _even_runs(n: int, k: int) -> list[np.ndarray]:
-    bounds = (np.arange(k + 1) * n) // k
-    return [np.arange(bounds[i], bounds[i + 1]) for i in range(k) if bounds[i + 1] > bounds[i]]
+    """`k` parts of about ``n / k`` of the points ``0..n-1``, each the union of its stripes
+    (`_striped_groups`), sorted."""
+    group = _striped_groups(np.ones(n), k)
+    return [idx for idx in (np.nonzero(group == g)[0] for g in range(k)) if len(idx)]
 
 
 def _groups_by_weight(weight: np.ndarray, k: int) -> np.ndarray:
@@ -104,7 +124,7 @@ def plan_parts(method: str, scene, points, options, *, part_points: int = PART_P
         cl = cluster_points(cell, points.normal, scene.material_table.group[points.material],
                             float(options.angle_deg))  # as the spatial search clusters
         stats.update(time_grid_s=t1 - t0, time_clustering_s=time.perf_counter() - t1)
-        group = _groups_by_weight(cl.size.astype(np.float64), k)  # whole clusters, by points
+        group = _striped_groups(cl.size.astype(np.float64), k)  # whole clusters, by points
         part_of_point = group[cl.cluster] if n else np.zeros(0, np.int64)
         parts = []
         for g in range(k):
