@@ -79,7 +79,8 @@ class Plan:
 #: spread over the image, so that parts of different costs average out. Contiguous parts left
 #: a worker idle at the end: at 320x240 on two workers (4 parts) the conference room's spatial
 #: parts ran at a parallel efficiency of 0.85 (0.99 striped, 7.37 -> 6.80 s), Lightcuts' at
-#: 0.92 (0.97, 7.13 -> 6.72 s; docs/experiments.md, *A render in parts*).
+#: 0.92 (0.97, 7.13 -> 6.72 s), the temple's spatial parts at 0.76 (0.97, 5.47 -> 4.51 s); the
+#: stripes' lost locality cost 0-15 % more CPU (docs/experiments.md, *A render in parts*).
 PART_STRIPES = 8
 
 
