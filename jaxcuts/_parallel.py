@@ -51,6 +51,17 @@ from ._errors import SceneError
 #: Shading points per part at least (`plan_parts`): a part pays the search's fixed cost per pass
 #: (some 0.1 s on the study at 320x240, docs/design.md §8), so parts are not made smaller.
 PART_POINTS = 16384
+#: The spatial method's parts are twice as large: each part runs its own series of passes for the
+#: representatives and for each wave, so its fixed cost per part is larger than Lightcuts'. On two
+#: workers, alternating, medians of 3-5: the pavilion at 640x480 7.63 s in 17 parts against 7.03 s
+#: in 8 (Lightcuts 9.83 against 9.74 s: no gain there), the study at 320x240 2.91 against 2.45 s,
+#: the pavilion 2.26 against 2.18 s (docs/experiments.md, *A render in parts*).
+SPATIAL_PART_POINTS = 32768
+
+
+def method_part_points(method: str) -> int:
+    """The default points per part of `method` (`PART_POINTS`, `SPATIAL_PART_POINTS`)."""
+    return SPATIAL_PART_POINTS if method == "spatial" else PART_POINTS
 
 
 # --------------------------------------------------------------------------------------------
@@ -654,26 +665,27 @@ def _workers_memory_allows() -> int:
     return int(avail // max(2 * rss, 1))
 
 
-def default_part_threads(points: int) -> int:
-    """The threads each part of a default render of `points` shading points searches with: 1
-    where it runs on `default_workers` processes (more than one, and at least two parts), else
-    the threaded single part's (``$JAXCUTS_THREADS`` or every usable core). The tuner prices a
-    render with the cost model of that thread count (`jaxcuts._tune.machine_cost_model`)."""
+def default_part_threads(points: int, method: str = "spatial") -> int:
+    """The threads each part of a default render of `points` shading points with `method`
+    searches with: 1 where it runs on `default_workers` processes (more than one, and at least
+    two parts), else the threaded single part's (``$JAXCUTS_THREADS`` or every usable core). The
+    tuner prices a render with the cost model of that thread count
+    (`jaxcuts._tune.machine_cost_model`)."""
     from ._config import env_threads
 
-    if default_workers() > 1 and points // PART_POINTS >= 2:
+    if default_workers() > 1 and points // method_part_points(method) >= 2:
         return 1
     return env_threads()
 
 
-def check_settings(workers, scheduler, part_points) -> tuple[int, str | None, int]:
+def check_settings(workers, scheduler, part_points, method: str = "lightcuts") -> tuple[int, str | None, int]:
     """`render`'s `workers` (None: `default_workers`), `scheduler` and `part_points` (None:
-    `PART_POINTS`), checked (a `SceneError` naming the parameter).
+    `method_part_points` of `method`), checked (a `SceneError` naming the parameter).
 
     With none of the three given and `default_workers` 1, the render is one part in this
     process, its search, Embree and XLA threaded over ``$JAXCUTS_THREADS`` (or every usable
-    core); otherwise its parts (`PART_POINTS` points at least, so an image below twice that is
-    still one part here) run on `default_workers` processes."""
+    core); otherwise its parts (`method_part_points` points at least, so an image below twice
+    that is still one part here) run on `default_workers` processes."""
     from ._options import check_int
 
     default = workers is None and scheduler is None and part_points is None
@@ -682,7 +694,7 @@ def check_settings(workers, scheduler, part_points) -> tuple[int, str | None, in
 
         return env_threads(), None, sys.maxsize
     workers = default_workers() if workers is None else check_int("workers", workers, 1, 4096)
-    part_points = PART_POINTS if part_points is None else check_int("part_points", part_points, 1)
+    part_points = method_part_points(method) if part_points is None else check_int("part_points", part_points, 1)
     if scheduler is not None:
         if not isinstance(scheduler, str) or "://" not in scheduler:
             raise SceneError(f"scheduler: expected an address such as tcp://host:8786, got {scheduler!r}")

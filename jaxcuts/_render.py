@@ -274,7 +274,8 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
       only, so the result does not depend on `workers` (docs/design.md §8). `scheduler`:
       ``"tcp://host:port"`` of a Dask cluster that runs the parts instead. `part_points`: shading
       points per part at least
-      (`jaxcuts._parallel.PART_POINTS`; fewer points: one part, in this process).
+      (`jaxcuts._parallel.PART_POINTS`, twice that for ``spatial``; fewer points: one part, in
+      this process).
     - `hide_emitters`: keep the camera's misses black instead of showing the scene's
       environment there, and do not show the area emitters the camera rays hit (`jaxcuts._background`,
       Mitsuba's integrator option of that name; not a light path: no cut or statistic changes).
@@ -306,7 +307,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     from . import _parallel
 
     explicit_workers = workers is not None
-    workers, scheduler, part_points = _parallel.check_settings(workers, scheduler, part_points)
+    workers, scheduler, part_points = _parallel.check_settings(workers, scheduler, part_points, method)
     h, w = cam.height, cam.width
     t0 = time.perf_counter()
     tracer = tracer_for(scene)

@@ -66,7 +66,8 @@ def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("--workers", type=int,
                    help="worker processes the render is split over (1: this process on one core; "
                         "default: one per core, or one part in this process, threaded, for an "
-                        "image under 32,768 points); the image does not depend on it")
+                        "image under two parts: 32,768 points, 65,536 for spatial); the image "
+                        "does not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the render's parts on an existing Dask cluster (tcp://host:port)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")

@@ -126,6 +126,7 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
     assert 1 <= w <= _parallel.usable_cores()
     if w > 1:
         assert _parallel.check_settings(None, None, None) == (w, None, _parallel.PART_POINTS)
+        assert _parallel.check_settings(None, None, None, "spatial") == (w, None, 2 * _parallel.PART_POINTS)
     assert _parallel.check_settings(3, None, None) == (3, None, _parallel.PART_POINTS)
     monkeypatch.setenv("JAXCUTS_THREADS", "2")
     assert _parallel.default_workers() == 1
@@ -138,12 +139,13 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
 
 
 def test_a_default_render_in_parts_is_the_render_in_one_part(scenes_dir, monkeypatch):
-    """An image of at least two parts (32,768 points) renders on the default workers and gives
-    the image and maps of the same render in one part, threaded in this process."""
-    scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=224, height=168)
+    """An image of at least two parts (65,536 points for the spatial method) renders on the
+    default workers and gives the image and maps of the same render in one part, threaded in
+    this process."""
+    scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=320, height=240)
     monkeypatch.delenv("JAXCUTS_THREADS", raising=False)
     default = jc.render(scene, "spatial")
-    assert default.stats["parts"] >= 2  # the study's 37,632 pixels all hit
+    assert default.stats["parts"] >= 2  # the study has 69,097 points at 320x240
     assert default.stats["workers"] == _parallel.default_workers()
     monkeypatch.setenv("JAXCUTS_THREADS", "1")
     one = jc.render(scene, "spatial")

@@ -178,7 +178,7 @@ def main(argv=None) -> int:
 
     def save():
         # the threads of the renders' parts: 1 where the default render runs on worker processes
-        write_results(args.out, dict(benchmark="tune", threads=default_part_threads(args.width * args.height),
+        write_results(args.out, dict(benchmark="tune", threads=default_part_threads(args.width * args.height, "spatial"),
                                      width=args.width, height=args.height, repeats=args.repeats,
                                      levels=args.levels, grids=grids, tuners=tuners, rows=rows))
 
