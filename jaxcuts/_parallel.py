@@ -99,8 +99,6 @@ def _striped_groups(weight: np.ndarray, k: int) -> np.ndarray:
     """Group ids (k groups at most) of items in order: ``k * PART_STRIPES`` stripes of
     consecutive items with about equal sums of `weight` (`_groups_by_weight`), stripe ``j`` in
     group ``j mod k``."""
-    if k <= 1:
-        return np.zeros(len(weight), np.int64)
     return _groups_by_weight(weight, k * PART_STRIPES) % k
 
 
@@ -689,11 +687,14 @@ def check_settings(workers, scheduler, part_points, method: str = "lightcuts") -
     from ._options import check_int
 
     default = workers is None and scheduler is None and part_points is None
-    if default and default_workers() == 1:  # one part: the threaded in-process render
-        from ._config import env_threads
+    if workers is None:
+        workers = default_workers()  # reads the memory available: once
+        if default and workers == 1:  # one part: the threaded in-process render
+            from ._config import env_threads
 
-        return env_threads(), None, sys.maxsize
-    workers = default_workers() if workers is None else check_int("workers", workers, 1, 4096)
+            return env_threads(), None, sys.maxsize
+    else:
+        workers = check_int("workers", workers, 1, 4096)
     part_points = method_part_points(method) if part_points is None else check_int("part_points", part_points, 1)
     if scheduler is not None:
         if not isinstance(scheduler, str) or "://" not in scheduler:
