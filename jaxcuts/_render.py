@@ -257,8 +257,9 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
 
     - `error_ratio`, `max_cut`: the Lightcuts criterion (docs/design.md §3).
     - `grid_res`, `angle_deg`: the spatial clustering of the paper (docs/design.md §4). `grid_res`
-      None (the default): the paper's 40 from 320x240 camera samples up, coarser below, to 10 at
-      160x120 (`jaxcuts._spatial.method.default_grid_res`; ``result.options["grid_res"]`` says which).
+      None (the default): the paper's 40 from 320x240 camera samples and 16,384 lights up,
+      coarser below either, to 10 at 160x120 or 1,024 lights and no coarser
+      (`jaxcuts._spatial.method.default_grid_res`; ``result.options["grid_res"]`` says which).
     - `seed`: representatives of the light tree and camera jitter.
     - `spp`: camera samples per pixel (1: through the pixel centre; more: stratified, jittered,
       box filter).
@@ -302,7 +303,7 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
     if opts["grid_res"] is None:  # the image's default grid (all methods record it)
         from ._spatial.method import default_grid_res
 
-        opts["grid_res"] = default_grid_res(cam.width, cam.height, spp)
+        opts["grid_res"] = default_grid_res(cam.width, cam.height, spp, len(scene.lights))
     options = options_class.from_kwargs(dict(opts, spp=spp, **method_options), method)
     from . import _parallel
 

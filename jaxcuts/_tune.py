@@ -42,7 +42,7 @@ from ._spatial.method import PAPER_GRID_RES, SpatialOptions
 
 GRID_RES_RANGE = (10, 120)
 ANGLE_RANGE = (2.0, 40.0)
-# the paper's setting (a render's default from 320x240 up)
+# the paper's setting (a render's default from 320x240 and 16,384 lights up)
 DEFAULT_PARAMS = (PAPER_GRID_RES, SpatialOptions.angle_deg)
 #: grid levels per parameter of the candidates (5: the 5x5 grid of docs/benchmarks.md)
 LEVELS = 5
@@ -300,7 +300,7 @@ class TuneResult:
     - `grid_res`, `angle_deg`: the spatial method's best setting (also when `method` is Lightcuts).
     - `predicted_seconds`: that setting's predicted method time; `lightcuts_seconds`,
       `default_seconds`: Lightcuts' and the paper's (40, 10) (a render's default from 320x240
-      up, `jaxcuts._spatial.method.default_grid_res`); all in the model's units (what
+      and 16,384 lights up, `jaxcuts._spatial.method.default_grid_res`); all in the model's units (what
       the methods cost beyond what every render pays alike).
     - `settings`: one dict per candidate: grid_res, angle_deg, predicted seconds and the probe's
       counts (steps and rays a point, clusters, samples, later and fallback points, anchors).

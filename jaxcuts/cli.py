@@ -52,7 +52,8 @@ def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("--max-cut", type=int, default=1000, help="largest cut (default 1000)")
     p.add_argument("--grid-res", type=int, default=None,
                    help="spatial method: grid cells along the longest side (default: 40 from 320x240 "
-                        "camera samples up, coarser below, to 10 at 160x120)")
+                        "camera samples and 16,384 lights up, coarser below, to 10 at 160x120 or 1,024 "
+                        "lights)")
     p.add_argument("--angle-deg", type=float, default=10.0, help="spatial method: normal angle threshold")
     p.add_argument("--stats", help="write the statistics as JSON to this file")
     p.add_argument("--no-png", action="store_true", help="do not write PNG previews")

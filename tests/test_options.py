@@ -70,6 +70,16 @@ def test_the_default_grid_follows_the_image(scenes_dir):
     assert default_grid_res(640, 480) == default_grid_res(320, 240) == 40
     assert default_grid_res(160, 120, spp=4) == 40 and default_grid_res(240, 180) == 22
     assert default_grid_res(160, 120) == default_grid_res(8, 6) == 10
+    # and from 16,384 lights up, in their square root below (the small rooms: 19-20), 10 at 1,024
+    assert default_grid_res(640, 480, lights=16384) == default_grid_res(640, 480, lights=10 ** 6) == 40
+    assert default_grid_res(640, 480, lights=3656) == 19 and default_grid_res(320, 240, lights=3956) == 20
+    assert default_grid_res(640, 480, lights=1024) == default_grid_res(640, 480, lights=768) == 10
+    assert default_grid_res(240, 180, lights=4096) == 11  # both rules: 40 * 0.5625 * 0.5
+    # a render counts its scene's lights: the Cornell box's 768 take the coarsest grid at 16x12 x
+    # 400 samples (the paper's number of samples; one pixel rendered, the grid is the image's)
+    box = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=16, height=12)
+    assert len(box.lights) == 768 and default_grid_res(16, 12, spp=400) == 40
+    assert jc.render(box, "spatial", spp=400, pixels=[0]).options["grid_res"] == 10
     scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=16, height=12)
     auto = jc.render(scene, "spatial")
     assert auto.options["grid_res"] == 10

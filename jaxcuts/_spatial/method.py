@@ -18,23 +18,43 @@ SPATIAL_STAGES = ("time_tree_s", "time_grid_s", "time_clustering_s", "time_initi
 #: the paper's grid, and the shading points from which it is the default (320x240, one sample)
 PAPER_GRID_RES = 40
 PAPER_GRID_POINTS = 320 * 240
+#: the lights from which the paper's grid is the default: below them the grid is coarser
+#: (`default_grid_res`; between 3,956 lights, where a coarser grid was measured faster, and
+#: 23,638, where 40 was, docs/benchmarks.md *A grid for few lights*)
+PAPER_GRID_LIGHTS = 16384
 #: the coarsest default grid: 160x120's, where it was measured (docs/experiments.md)
 MIN_DEFAULT_GRID_RES = 10
 
 
-def default_grid_res(width: int, height: int, spp: int = 1) -> int:
+def default_grid_res(width: int, height: int, spp: int = 1, lights: int | None = None) -> int:
     """The grid of a render that does not set `grid_res`: the paper's 40 from 320x240 camera
-    samples (``width * height * spp``) up, and below that in proportion to them, to 10 at 160x120
-    and no coarser. A coarser grid gives a small image's clusters the points that pay for their
-    representative and samples: at 160x120 grid 10 made the small rooms 16-34 % faster than 40,
-    the other scenes within noise (docs/benchmarks.md, *Low resolutions*, which also has the one
-    it made slower: the Cornell box on both cores); at 320x240 a grid of 20 lost on two of five
-    scenes (docs/experiments.md, *A grid scaled with the image*), so 40 stays there and above.
-    Between 160x120 and 320x240 the grid is interpolated in the number of samples (not measured)."""
-    n = int(width) * int(height) * int(spp)
-    if n >= PAPER_GRID_POINTS:
-        return PAPER_GRID_RES
-    return max(MIN_DEFAULT_GRID_RES, int(round(PAPER_GRID_RES * n / PAPER_GRID_POINTS)))
+    samples (``width * height * spp``) and `PAPER_GRID_LIGHTS` lights up, coarser below either,
+    and never below 10:
+
+        40 * min(1, samples / (320 * 240)) * min(1, sqrt(lights / 16384))
+
+    Fewer samples: a small image's clusters at 40 hold a few points each, too few to pay for
+    their representative and samples; at 160x120 grid 10 made the small rooms 16-34 % faster than
+    40, the other scenes within noise (docs/benchmarks.md, *Low resolutions*, which also has the
+    one it made slower: the Cornell box on both cores), while at 320x240 a grid of 20 lost on the
+    scenes of many lights (docs/experiments.md, *A grid scaled with the image*).
+
+    Fewer lights: a searched cluster costs about as much whatever the scene (its representative's
+    and samples' searches, its meets: `cluster_us` of `jaxcuts._tune.COST_MODEL`, about 500
+    search steps), while a later point saves a share of its Lightcuts search, which is short
+    where the tree is small (316 steps a point on the pavilion's 3,956 lights, 1,920 on the
+    market's 111,510). So a scene of few lights wants fewer, larger clusters: on the three
+    shipped scenes under 4,000 lights a grid of 19-20 (10 for the Cornell box's 768) was as fast
+    as 40 (the pavilion at 320x240 on both cores) or faster, by up to 23 %, at 320x240 and
+    640x480, while on the temple, the conference room and the market (23,638 lights and more) 40
+    was the fastest of the tuner's grids (docs/benchmarks.md, *A grid for few lights*).
+    `lights` None: the samples' rule alone. Between 160x120 and 320x240 the grid is
+    interpolated in the samples (not measured); between 4,000 and 16,384 lights it was checked on
+    two rooms of our own (7,404 and 11,068 lights: grid 27 15 % faster than 40, grid 33 level)."""
+    scale = min(1.0, int(width) * int(height) * int(spp) / PAPER_GRID_POINTS)
+    if lights is not None:
+        scale *= min(1.0, float(np.sqrt(max(int(lights), 0) / PAPER_GRID_LIGHTS)))
+    return max(MIN_DEFAULT_GRID_RES, int(round(PAPER_GRID_RES * scale)))
 
 
 @dataclasses.dataclass(frozen=True)
