@@ -59,9 +59,19 @@ PART_POINTS = 16384
 SPATIAL_PART_POINTS = 32768
 
 
-def method_part_points(method: str) -> int:
-    """The default points per part of `method` (`PART_POINTS`, `SPATIAL_PART_POINTS`)."""
-    return SPATIAL_PART_POINTS if method == "spatial" else PART_POINTS
+def method_part_points(method: str, points: int | None = None) -> int:
+    """The default points per part of `method` for an image of `points` shading points:
+    `PART_POINTS`; for ``spatial`` `SPATIAL_PART_POINTS`, but half the image, at least
+    `PART_POINTS`, where that is smaller (None: an image of any size). So an image of 32,768 to
+    65,535 points is two spatial parts, as it is two or three Lightcuts parts, instead of one
+    threaded part: on two workers at 320x240 the temple's spatial render took 4.92 s against
+    6.09 s as one part, the market's 9.69 against 11.52 s, the Cornell box's 1.26 against 1.81 s
+    (docs/experiments.md, *A render in parts*)."""
+    if method != "spatial":
+        return PART_POINTS
+    if points is None:
+        return SPATIAL_PART_POINTS
+    return max(PART_POINTS, min(SPATIAL_PART_POINTS, int(points) // 2))
 
 
 # --------------------------------------------------------------------------------------------
@@ -509,13 +519,15 @@ def merge_outputs(results: list[PartResult], parts: list[Part], points):
 # --------------------------------------------------------------------------------------------
 
 def run_method(fn, method: str, scene, tracer, points, options, *, workers: int, scheduler: str | None,
-               part_points: int, progress: bool):
+               part_points: int | None, progress: bool):
     """The method's output over every part, and the parallel stats: ``workers``, ``parts``,
     ``time_parts_wall_s`` (the parts' phase, wall), ``time_parts_sum_s`` (the parts' own times
     summed), ``parallel_efficiency`` (their ratio over the workers), ``peak_rss_mb_parent``,
     ``peak_rss_mb_workers`` (per worker process, its peak so far, comma separated),
     ``peak_rss_mb_worker_max`` and ``peak_rss_mb_total`` (the parent's and the workers' peaks
     summed: an upper bound of the whole)."""
+    if part_points is None:
+        part_points = method_part_points(method, len(points))
     plan = plan_parts(method, scene, points, options, part_points=part_points)
     parts = plan.parts
     t0 = time.perf_counter()
@@ -671,19 +683,20 @@ def default_part_threads(points: int, method: str = "spatial") -> int:
     (`jaxcuts._tune.machine_cost_model`)."""
     from ._config import env_threads
 
-    if default_workers() > 1 and points // method_part_points(method) >= 2:
+    if default_workers() > 1 and points // method_part_points(method, points) >= 2:
         return 1
     return env_threads()
 
 
-def check_settings(workers, scheduler, part_points, method: str = "lightcuts") -> tuple[int, str | None, int]:
+def check_settings(workers, scheduler, part_points, method: str = "lightcuts") -> tuple[int, str | None, int | None]:
     """`render`'s `workers` (None: `default_workers`), `scheduler` and `part_points` (None:
-    `method_part_points` of `method`), checked (a `SceneError` naming the parameter).
+    `method_part_points` of `method` and the image, which `run_method` takes), checked (a
+    `SceneError` naming the parameter).
 
     With none of the three given and `default_workers` 1, the render is one part in this
     process, its search, Embree and XLA threaded over ``$JAXCUTS_THREADS`` (or every usable
-    core); otherwise its parts (`method_part_points` points at least, so an image below twice
-    that is still one part here) run on `default_workers` processes."""
+    core); otherwise its parts (`method_part_points` points at least, so an image below 32,768
+    points is still one part here) run on `default_workers` processes."""
     from ._options import check_int
 
     default = workers is None and scheduler is None and part_points is None
@@ -695,7 +708,8 @@ def check_settings(workers, scheduler, part_points, method: str = "lightcuts") -
             return env_threads(), None, sys.maxsize
     else:
         workers = check_int("workers", workers, 1, 4096)
-    part_points = method_part_points(method) if part_points is None else check_int("part_points", part_points, 1)
+    if part_points is not None:  # None: `method_part_points` of the image, in `run_method`
+        part_points = check_int("part_points", part_points, 1)
     if scheduler is not None:
         if not isinstance(scheduler, str) or "://" not in scheduler:
             raise SceneError(f"scheduler: expected an address such as tcp://host:8786, got {scheduler!r}")

@@ -275,8 +275,8 @@ def render(scene: Scene, method: str = "lightcuts", *, error_ratio: float = 0.02
       only, so the result does not depend on `workers` (docs/design.md §8). `scheduler`:
       ``"tcp://host:port"`` of a Dask cluster that runs the parts instead. `part_points`: shading
       points per part at least
-      (`jaxcuts._parallel.PART_POINTS`, twice that for ``spatial``; fewer points: one part, in
-      this process).
+      (`jaxcuts._parallel.PART_POINTS`; for ``spatial`` twice that, or half the image where that
+      is less: `jaxcuts._parallel.method_part_points`; fewer points: one part, in this process).
     - `hide_emitters`: keep the camera's misses black instead of showing the scene's
       environment there, and do not show the area emitters the camera rays hit (`jaxcuts._background`,
       Mitsuba's integrator option of that name; not a light path: no cut or statistic changes).

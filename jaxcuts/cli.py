@@ -67,7 +67,7 @@ def _add_render_args(p: argparse.ArgumentParser):
     p.add_argument("--workers", type=int,
                    help="worker processes the render is split over (1: this process on one core; "
                         "default: one per core, or one part in this process, threaded, for an "
-                        "image under two parts: 32,768 points, 65,536 for spatial); the image "
+                        "image under two parts: 32,768 points); the image "
                         "does not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the render's parts on an existing Dask cluster (tcp://host:port)")

@@ -125,9 +125,15 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
     w = _parallel.default_workers()
     assert 1 <= w <= _parallel.usable_cores()
     if w > 1:
-        assert _parallel.check_settings(None, None, None) == (w, None, _parallel.PART_POINTS)
-        assert _parallel.check_settings(None, None, None, "spatial") == (w, None, 2 * _parallel.PART_POINTS)
-    assert _parallel.check_settings(3, None, None) == (3, None, _parallel.PART_POINTS)
+        # the parts' size is the image's (`method_part_points`), chosen by `run_method`
+        assert _parallel.check_settings(None, None, None, "spatial") == (w, None, None)
+    assert _parallel.check_settings(3, None, None) == (3, None, None)
+    assert _parallel.check_settings(3, None, 5000) == (3, None, 5000)
+    # Lightcuts: 16,384 points a part; spatial: 32,768, or half an image of 32,768-65,535 points
+    assert _parallel.method_part_points("lightcuts", 57600) == _parallel.PART_POINTS
+    assert _parallel.method_part_points("spatial") == _parallel.method_part_points("spatial", 73200) == 32768
+    assert _parallel.method_part_points("spatial", 57600) == 28800  # 320x240 of the Cornell box: 2 parts
+    assert _parallel.method_part_points("spatial", 30000) == _parallel.PART_POINTS  # one part
     monkeypatch.setenv("JAXCUTS_THREADS", "2")
     assert _parallel.default_workers() == 1
     assert _parallel.check_settings(None, None, None) == (2, None, sys.maxsize)
@@ -139,13 +145,13 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
 
 
 def test_a_default_render_in_parts_is_the_render_in_one_part(scenes_dir, monkeypatch):
-    """An image of at least two parts (65,536 points for the spatial method) renders on the
-    default workers and gives the image and maps of the same render in one part, threaded in
-    this process."""
-    scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=320, height=240)
+    """An image of at least two parts (32,768 points) renders on the default workers and gives
+    the image and maps of the same render in one part, threaded in this process."""
+    scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=256, height=192)
     monkeypatch.delenv("JAXCUTS_THREADS", raising=False)
     default = jc.render(scene, "spatial")
-    assert default.stats["parts"] >= 2  # the study has 69,097 points at 320x240
+    n = int(default.gbuffer.hit.sum())
+    assert 32768 <= n < 65536 and default.stats["parts"] == 2  # two halves of the image's points
     assert default.stats["workers"] == _parallel.default_workers()
     monkeypatch.setenv("JAXCUTS_THREADS", "1")
     one = jc.render(scene, "spatial")
