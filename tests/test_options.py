@@ -77,10 +77,9 @@ def test_the_default_grid_follows_the_image(scenes_dir):
     assert default_grid_res(240, 180, lights=4096) == 11  # both rules: 40 * 0.5625 * 0.5
     # a render counts its scene's lights: the Cornell box's 768 take the coarsest grid at 16x12 x
     # 400 samples (the paper's number of samples; one pixel rendered, the grid is the image's)
-    box = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=16, height=12)
-    assert len(box.lights) == 768 and default_grid_res(16, 12, spp=400) == 40
-    assert jc.render(box, "spatial", spp=400, pixels=[0]).options["grid_res"] == 10
     scene = jc.load_scene(os.path.join(scenes_dir, "cornell.toml"), width=16, height=12)
+    assert len(scene.lights) == 768 and default_grid_res(16, 12, spp=400) == 40
+    assert jc.render(scene, "spatial", spp=400, pixels=[0]).options["grid_res"] == 10
     auto = jc.render(scene, "spatial")
     assert auto.options["grid_res"] == 10
     same = jc.render(scene, "spatial", grid_res=10)
