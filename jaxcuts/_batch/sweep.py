@@ -46,7 +46,8 @@ options and the accuracy spec. Choices (docs/design.md is silent):
   ``grid_res`` and ``angle_deg``), so a grid over ``grid_res`` does not rerun Lightcuts, and the
   report can match each method against Lightcuts of the same scene and parameters.
 - ``grid_res`` defaults to the paper's 40 at every size, so a job names its grid; a plain
-  `jaxcuts.render` takes a coarser one below 320x240 (`jaxcuts._spatial.method.default_grid_res`).
+  `jaxcuts.render` takes a coarser one below 320x240 or 16,384 lights
+  (`jaxcuts._spatial.method.default_grid_res`).
 - ``save_images`` and the scene's label are not part of the identity: turning images on does not
   rerun finished jobs.
 - A factory scene is called as ``fn(**overrides)`` (Python keyword names, not dotted keys).
