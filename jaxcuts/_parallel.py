@@ -59,18 +59,16 @@ PART_POINTS = 16384
 SPATIAL_PART_POINTS = 32768
 
 
-def method_part_points(method: str, points: int | None = None) -> int:
+def method_part_points(method: str, points: int) -> int:
     """The default points per part of `method` for an image of `points` shading points:
     `PART_POINTS`; for ``spatial`` `SPATIAL_PART_POINTS`, but half the image, at least
-    `PART_POINTS`, where that is smaller (None: an image of any size). So an image of 32,768 to
+    `PART_POINTS`, where that is smaller. So an image of 32,768 to
     65,535 points is two spatial parts, as it is two or three Lightcuts parts, instead of one
     threaded part: on two workers at 320x240 the temple's spatial render took 4.92 s against
     6.09 s as one part, the market's 9.69 against 11.52 s, the Cornell box's 1.26 against 1.81 s
     (docs/experiments.md, *A render in parts*)."""
     if method != "spatial":
         return PART_POINTS
-    if points is None:
-        return SPATIAL_PART_POINTS
     return max(PART_POINTS, min(SPATIAL_PART_POINTS, int(points) // 2))
 
 

@@ -131,7 +131,7 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
     assert _parallel.check_settings(3, None, 5000) == (3, None, 5000)
     # Lightcuts: 16,384 points a part; spatial: 32,768, or half an image of 32,768-65,535 points
     assert _parallel.method_part_points("lightcuts", 57600) == _parallel.PART_POINTS
-    assert _parallel.method_part_points("spatial") == _parallel.method_part_points("spatial", 73200) == 32768
+    assert _parallel.method_part_points("spatial", 73200) == _parallel.SPATIAL_PART_POINTS == 32768
     assert _parallel.method_part_points("spatial", 57600) == 28800  # 320x240 of the Cornell box: 2 parts
     assert _parallel.method_part_points("spatial", 30000) == _parallel.PART_POINTS  # one part
     monkeypatch.setenv("JAXCUTS_THREADS", "2")
