@@ -146,12 +146,15 @@ def test_the_default_is_worker_processes_unless_a_thread_count_is_set(monkeypatc
 
 def test_a_default_render_in_parts_is_the_render_in_one_part(scenes_dir, monkeypatch):
     """An image of at least two parts (32,768 points) renders on the default workers and gives
-    the image and maps of the same render in one part, threaded in this process."""
+    the image and maps of the same render in one part, threaded in this process. (On a machine
+    where `default_workers` is 1 -- one usable core, or too little memory -- the default is
+    that one threaded part itself.)"""
     scene = jc.load_scene(os.path.join(scenes_dir, "study.toml"), width=256, height=192)
     monkeypatch.delenv("JAXCUTS_THREADS", raising=False)
     default = jc.render(scene, "spatial")
     n = int(default.gbuffer.hit.sum())
-    assert 32768 <= n < 65536 and default.stats["parts"] == 2  # two halves of the image's points
+    parts = 2 if _parallel.default_workers() > 1 else 1  # two halves of the image's points
+    assert 32768 <= n < 65536 and default.stats["parts"] == parts
     assert default.stats["workers"] == _parallel.default_workers()
     monkeypatch.setenv("JAXCUTS_THREADS", "1")
     one = jc.render(scene, "spatial")
